@@ -1,0 +1,136 @@
+"""The one interface every agent offers, and the registry that names them.
+
+Modelled on Stable-Baselines3 (``learn``, ``predict``, ``save``/``load``) and scikit-learn (the
+constructor only stores parameters; learnt state ends in ``_``)::
+
+    agent = make_agent("qtable", EnvConfig(), seed=0, alpha=0.1)
+    curve = agent.learn(10_000)          # budget in agent.budget_unit ("episodes" or "steps")
+    actions = agent.predict(states)      # states: dzenv.batch.StateBatch -> int64[N]
+    q = agent.action_values(states)      # float64[N, 4]
+    agent.save(folder); agent = load_agent(folder)
+"""
+
+from __future__ import annotations
+
+import json
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import pandas as pd
+
+from dzenv.batch import StateBatch
+from dzenv.config import EnvConfig
+
+CURVE_COLUMNS = ("episode", "return", "rescued", "steps", "battery_out")
+AGENT_FORMAT = "dzrules-agent"
+AGENT_FORMAT_VERSION = 1
+
+
+class AgentFileError(ValueError):
+    """A saved agent that is not ours, is damaged, or does not match its configuration."""
+
+
+class UnknownAgentError(ValueError):
+    pass
+
+
+class Agent(ABC):
+    """Base class: subclasses set ``name``, ``budget_unit`` and ``defaults`` (their parameters)."""
+
+    name: ClassVar[str]
+    budget_unit: ClassVar[str] = "episodes"
+    defaults: ClassVar[dict] = {}
+
+    def __init__(self, env_config: EnvConfig, seed: int = 0, **params):
+        unknown = sorted(set(params) - set(self.defaults))
+        if unknown:
+            allowed = ", ".join(sorted(self.defaults)) or "none"
+            raise ValueError(f"agent {self.name!r} has no parameter {unknown[0]!r}; "
+                             f"allowed: {allowed}")
+        self.env_config = env_config
+        self.seed = int(seed)
+        self.params = {**self.defaults, **params}
+
+    @abstractmethod
+    def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
+        """Train; return the learning curve, one row per episode with ``CURVE_COLUMNS``."""
+
+    @abstractmethod
+    def action_values(self, states: StateBatch) -> np.ndarray:
+        """``float64[N, 4]`` action values (for agents without any: a documented stand-in)."""
+
+    def predict(self, states: StateBatch) -> np.ndarray:
+        """Greedy actions, ties to the lowest action index (as ``np.argmax``)."""
+        return np.argmax(self.action_values(states), axis=1).astype(np.int64)
+
+    def visited_states(self) -> StateBatch | None:
+        """States the agent stored while learning (a Q-table's keys), or None."""
+        return None
+
+    # --- persistence: a folder with agent.json and arrays; never pickle -----------------
+    def save(self, folder: str | Path) -> None:
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "format": AGENT_FORMAT,
+            "version": AGENT_FORMAT_VERSION,
+            "agent": self.name,
+            "seed": self.seed,
+            "params": self.params,
+            "env": self.env_config.kwargs(),
+        }
+        self._save_state(folder)
+        tmp = folder / "agent.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=2))
+        tmp.replace(folder / "agent.json")
+
+    def _save_state(self, folder: Path) -> None:
+        """Write learnt state (npz, safetensors-like weights); subclasses override."""
+
+    def _load_state(self, folder: Path) -> None:
+        """Read what ``_save_state`` wrote, raising ``AgentFileError`` on anything odd."""
+
+
+AGENTS: dict[str, type[Agent]] = {}
+
+
+def register_agent(cls: type[Agent]) -> type[Agent]:
+    AGENTS[cls.name] = cls
+    return cls
+
+
+def agent_class(name: str) -> type[Agent]:
+    from agents import _load_builtins
+
+    _load_builtins()
+    if name not in AGENTS:
+        raise UnknownAgentError(f"unknown agent {name!r}; allowed: {', '.join(sorted(AGENTS))}")
+    return AGENTS[name]
+
+
+def make_agent(name: str, env_config: EnvConfig, seed: int = 0, **params) -> Agent:
+    return agent_class(name)(env_config, seed=seed, **params)
+
+
+def load_agent(folder: str | Path) -> Agent:
+    folder = Path(folder)
+    meta_path = folder / "agent.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except FileNotFoundError as exc:
+        raise AgentFileError(f"{folder}: no agent.json, not a saved dzrules agent") from exc
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise AgentFileError(f"{meta_path}: not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict) or meta.get("format") != AGENT_FORMAT:
+        raise AgentFileError(f"{meta_path}: not a dzrules agent file")
+    if meta.get("version") != AGENT_FORMAT_VERSION:
+        raise AgentFileError(f"{meta_path}: format version {meta.get('version')!r} unsupported")
+    try:
+        cls = agent_class(meta["agent"])
+        agent = cls(EnvConfig(**meta["env"]), seed=meta["seed"], **meta["params"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise AgentFileError(f"{meta_path}: damaged ({exc})") from exc
+    agent._load_state(folder)
+    return agent

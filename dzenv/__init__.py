@@ -1,0 +1,39 @@
+"""DisasterZone: a search-and-rescue grid world for interpretable RL.
+
+``import dzenv`` registers ``DisasterZone-v0`` with Gymnasium.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from dzenv.config import EnvConfig
+from dzenv.env import DisasterZoneEnv, DZState
+from dzenv.features import FEATURE_NAMES, FEATURES
+from dzenv.layout import format_grid, parse_map
+from dzenv.world import ACTION_NAMES
+from dzenv.wrappers import FlatObservation, StateKeyObservation, SymbolicObservation
+
+ENV_ID = "DisasterZone-v0"
+
+if ENV_ID not in registry:
+    # No TimeLimit wrapper: the environment truncates at ``max_steps`` itself.
+    register(id=ENV_ID, entry_point="dzenv.env:DisasterZoneEnv")
+
+
+def make(config: EnvConfig | None = None, view: str | None = None, **kwargs):
+    """``gymnasium.make`` for a config, wrapped in a view: None, "flat", "symbolic" or "key"."""
+    import gymnasium
+
+    cfg = config or EnvConfig(**kwargs)
+    env = gymnasium.make(ENV_ID, **cfg.kwargs(), **({} if config is None else kwargs))
+    views = {None: None, "flat": FlatObservation, "symbolic": SymbolicObservation,
+             "key": StateKeyObservation}
+    if view not in views:
+        raise ValueError(f"view must be one of None, 'flat', 'symbolic', 'key'; got {view!r}")
+    return env if views[view] is None else views[view](env)
+
+
+__all__ = [
+    "ACTION_NAMES", "DZState", "DisasterZoneEnv", "EnvConfig", "ENV_ID", "FEATURES",
+    "FEATURE_NAMES", "FlatObservation", "StateKeyObservation", "SymbolicObservation",
+    "format_grid", "make", "parse_map",
+]

@@ -1,0 +1,90 @@
+"""A batch of states as a struct of arrays, the one currency between agents and extractors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dzenv.features import symbolic_features_batch
+from dzenv.keys import pack_key, unpack_keys
+from dzenv.wrappers import flat_encode
+
+
+@dataclass
+class StateBatch:
+    """``grids[N,H,W]`` int8, ``rows[N]``, ``cols[N]``, ``batteries[N]`` (int64).
+
+    A battery of -1 means unknown (states recovered from a key without battery, as the thesis's
+    Q-table); views then read it as ``max_battery``.
+    """
+
+    grids: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    batteries: np.ndarray
+
+    def __post_init__(self):
+        self.grids = np.ascontiguousarray(self.grids, dtype=np.int8)
+        self.rows = np.asarray(self.rows, dtype=np.int64)
+        self.cols = np.asarray(self.cols, dtype=np.int64)
+        self.batteries = np.asarray(self.batteries, dtype=np.int64)
+        n = len(self.grids)
+        if not (len(self.rows) == len(self.cols) == len(self.batteries) == n):
+            raise ValueError("StateBatch arrays must have the same length")
+
+    def __len__(self) -> int:
+        return len(self.grids)
+
+    def __getitem__(self, idx) -> StateBatch:
+        idx = np.atleast_1d(np.arange(len(self))[idx])
+        return StateBatch(self.grids[idx], self.rows[idx], self.cols[idx], self.batteries[idx])
+
+    @classmethod
+    def from_observations(cls, observations) -> StateBatch:
+        """From base-environment observations (dicts of grid, agent, battery)."""
+        obs = list(observations)
+        return cls(
+            np.array([o["grid"] for o in obs], dtype=np.int8).reshape(
+                (len(obs),) + (obs[0]["grid"].shape if obs else (0, 0))
+            ),
+            np.array([int(o["agent"][0]) for o in obs], dtype=np.int64),
+            np.array([int(o["agent"][1]) for o in obs], dtype=np.int64),
+            np.array([int(o["battery"][0]) for o in obs], dtype=np.int64),
+        )
+
+    @classmethod
+    def from_keys(cls, keys, n_rows: int, n_cols: int, n_battery: int) -> StateBatch:
+        return cls(*unpack_keys(np.asarray(keys, dtype=np.int64), n_rows, n_cols, n_battery))
+
+    @classmethod
+    def concat(cls, batches) -> StateBatch:
+        batches = list(batches)
+        return cls(*(np.concatenate([getattr(b, f) for b in batches])
+                     for f in ("grids", "rows", "cols", "batteries")))
+
+    def known_batteries(self, max_battery: int) -> np.ndarray:
+        return np.where(self.batteries < 0, max_battery, self.batteries)
+
+    def observation(self, i: int) -> dict:
+        """The base-environment observation of state ``i``."""
+        return {
+            "grid": self.grids[i].copy(),
+            "agent": np.array([self.rows[i], self.cols[i]], dtype=np.int64),
+            "battery": np.array([self.batteries[i]], dtype=np.int64),
+        }
+
+    def symbolic(self, max_battery: int) -> np.ndarray:
+        return symbolic_features_batch(self.grids, self.rows, self.cols,
+                                       self.known_batteries(max_battery), max_battery)
+
+    def flat(self, max_battery: int) -> np.ndarray:
+        b = self.known_batteries(max_battery)
+        return np.stack([flat_encode(self.grids[i], (self.rows[i], self.cols[i]), b[i],
+                                     max_battery) for i in range(len(self))])
+
+    def keys(self, n_battery: int) -> np.ndarray:
+        """Packed keys; ``n_battery=1`` keys the grid and position only (the thesis's state)."""
+        return np.array([pack_key(self.grids[i], self.rows[i], self.cols[i],
+                                  max(self.batteries[i], 0), n_battery)
+                         for i in range(len(self))], dtype=np.int64)

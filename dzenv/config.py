@@ -1,0 +1,81 @@
+"""The environment's parameters, validated once for the environment, the fast path and presets."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from dzenv.layout import parse_map
+from dzenv.world import CHARGE, CHARGER, OBSTACLE, RULE_SETS, SURVIVOR
+
+
+def _check_int(name: str, value, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < low:
+        raise ValueError(f"{name} must be at least {low}, got {value}")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    size: int = 4
+    n_obstacles: int = 5
+    n_survivors: int = 4
+    n_chargers: int = 2
+    max_battery: int = 20
+    max_steps: int = 100
+    rules: str = "v1"
+    layout: str | None = None
+    # Derived from ``layout`` (or ``size``); not constructor arguments.
+    n_rows: int = field(init=False)
+    n_cols: int = field(init=False)
+
+    def __post_init__(self):
+        if self.rules not in RULE_SETS:
+            raise ValueError(f"rules must be one of {', '.join(RULE_SETS)}; got {self.rules!r}")
+        _check_int("max_battery", self.max_battery, 1)
+        _check_int("max_steps", self.max_steps, 1)
+        if self.layout is not None:
+            grid, _ = parse_map(self.layout)
+            set_ = object.__setattr__
+            set_(self, "n_rows", grid.shape[0])
+            set_(self, "n_cols", grid.shape[1])
+            set_(self, "n_obstacles", int((grid == OBSTACLE).sum()))
+            set_(self, "n_survivors", int((grid == SURVIVOR).sum()))
+            set_(self, "n_chargers", int((grid == CHARGER).sum()))
+            if self.n_survivors < 1:
+                raise ValueError("layout must hold at least one survivor 'S'")
+            return
+        _check_int("size", self.size, 2)
+        _check_int("n_obstacles", self.n_obstacles, 0)
+        _check_int("n_survivors", self.n_survivors, 1)
+        _check_int("n_chargers", self.n_chargers, 0)
+        n_items = self.n_obstacles + self.n_survivors + self.n_chargers + 1
+        if n_items > self.size * self.size:
+            raise ValueError(
+                f"{self.n_obstacles} obstacles + {self.n_survivors} survivors + "
+                f"{self.n_chargers} chargers + the agent need {n_items} cells; a "
+                f"{self.size}x{self.size} grid has {self.size * self.size}"
+            )
+        object.__setattr__(self, "n_rows", self.size)
+        object.__setattr__(self, "n_cols", self.size)
+
+    @property
+    def thesis(self) -> bool:
+        return self.rules == "thesis"
+
+    @property
+    def battery_cap(self) -> int:
+        """The highest battery an episode can reach (uncapped charging under thesis rules)."""
+        return self.max_battery + CHARGE * self.max_steps if self.thesis else self.max_battery
+
+    def kwargs(self) -> dict:
+        """Constructor arguments, ready for ``gymnasium.make`` or JSON."""
+        d = asdict(self)
+        d.pop("n_rows")
+        d.pop("n_cols")
+        return d
+
+    def replace(self, **changes) -> EnvConfig:
+        return EnvConfig(**{**self.kwargs(), **changes})

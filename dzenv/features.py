@@ -1,0 +1,110 @@
+"""Named discrete features of a state, the vocabulary that rules are written in.
+
+``up``/``down``/``left``/``right``: what lies in that neighbouring cell (``wall`` off the grid);
+``here``: the cell under the agent; ``survivor``/``charger``: the direction of the nearest one
+(Manhattan distance, ties to the first in row-major order; the longer axis names the direction,
+vertical on a tie); ``battery``: a level by fraction of ``max_battery``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from dzenv.world import SURVIVOR, CHARGER
+
+CELL_LABELS = ("empty", "obstacle", "survivor", "charger", "wall")
+DIRECTION_LABELS = ("none", "here", "up", "down", "left", "right")
+BATTERY_LABELS = ("critical", "low", "medium", "high")
+
+
+@dataclass(frozen=True)
+class Feature:
+    name: str
+    values: tuple[str, ...]
+
+
+FEATURES = (
+    Feature("up", CELL_LABELS),
+    Feature("down", CELL_LABELS),
+    Feature("left", CELL_LABELS),
+    Feature("right", CELL_LABELS),
+    Feature("here", CELL_LABELS[:4]),
+    Feature("survivor", DIRECTION_LABELS),
+    Feature("charger", DIRECTION_LABELS),
+    Feature("battery", BATTERY_LABELS),
+)
+FEATURE_NAMES = tuple(f.name for f in FEATURES)
+N_FEATURES = len(FEATURES)
+WALL = 4
+
+
+@njit(cache=True)
+def _neighbour(grid, row, col):
+    n_rows, n_cols = grid.shape
+    if 0 <= row < n_rows and 0 <= col < n_cols:
+        return grid[row, col]
+    return WALL
+
+
+@njit(cache=True)
+def _direction(grid, row, col, code):
+    n_rows, n_cols = grid.shape
+    best = -1
+    bdr = 0
+    bdc = 0
+    for r in range(n_rows):
+        for c in range(n_cols):
+            if grid[r, c] == code:
+                d = abs(r - row) + abs(c - col)
+                if best < 0 or d < best:
+                    best, bdr, bdc = d, r - row, c - col
+    if best < 0:
+        return 0
+    if best == 0:
+        return 1
+    if abs(bdr) >= abs(bdc):
+        return 2 if bdr < 0 else 3
+    return 4 if bdc < 0 else 5
+
+
+@njit(cache=True)
+def battery_level(battery, max_battery):
+    if 4 * battery <= max_battery:
+        return 0
+    if 2 * battery <= max_battery:
+        return 1
+    if 4 * battery <= 3 * max_battery:
+        return 2
+    return 3
+
+
+@njit(cache=True)
+def symbolic_features(grid, row, col, battery, max_battery):
+    out = np.empty(N_FEATURES, dtype=np.int64)
+    out[0] = _neighbour(grid, row - 1, col)
+    out[1] = _neighbour(grid, row + 1, col)
+    out[2] = _neighbour(grid, row, col - 1)
+    out[3] = _neighbour(grid, row, col + 1)
+    out[4] = grid[row, col]
+    out[5] = _direction(grid, row, col, SURVIVOR)
+    out[6] = _direction(grid, row, col, CHARGER)
+    out[7] = battery_level(battery, max_battery)
+    return out
+
+
+@njit(cache=True)
+def symbolic_features_batch(grids, rows, cols, batteries, max_battery):
+    """Features for many states at once: ``grids[N,H,W]`` etc. to ``int64[N, N_FEATURES]``."""
+    n = grids.shape[0]
+    out = np.empty((n, N_FEATURES), dtype=np.int64)
+    for i in range(n):
+        out[i] = symbolic_features(grids[i], rows[i], cols[i], batteries[i], max_battery)
+    return out
+
+
+def describe(features: np.ndarray) -> dict[str, str]:
+    """``{"up": "obstacle", ...}`` for one feature vector."""
+    return {f.name: f.values[int(v)] for f, v in zip(FEATURES, features, strict=True)}

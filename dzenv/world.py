@@ -1,0 +1,102 @@
+"""The DisasterZone rules, written once.
+
+Every function here is compiled with numba and works on plain arrays and integers, so the
+Gymnasium environment (one step at a time) and the fast tabular learner (millions of steps
+inside one compiled loop) share the very same code. With ``NUMBA_DISABLE_JIT=1`` they run as
+ordinary Python.
+
+Grid codes follow the thesis: 0 empty, 1 obstacle, 2 survivor, 3 charger. The agent is not
+stored in the grid; its position travels beside it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+EMPTY, OBSTACLE, SURVIVOR, CHARGER = 0, 1, 2, 3
+CELL_SYMBOLS = (".", "X", "S", "C")
+UP, DOWN, LEFT, RIGHT = 0, 1, 2, 3
+ACTION_NAMES = ("Up", "Down", "Left", "Right")
+RULE_SETS = ("v1", "thesis")
+
+REWARD_OBSTACLE = -3.0
+REWARD_RESCUE = 4.0
+REWARD_MOVE = -2.0
+CHARGE = 3
+
+_DROW = np.array([-1, 1, 0, 0], dtype=np.int64)
+_DCOL = np.array([0, 0, -1, 1], dtype=np.int64)
+
+
+@njit(cache=True)
+def step_world(grid, row, col, battery, action, max_battery, thesis):
+    """Apply one action in place on ``grid``.
+
+    Returns ``(row, col, battery, reward, hit_obstacle, rescued)``. ``thesis`` selects the
+    listing's behaviour: the agent walks onto obstacles and charging has no cap.
+    """
+    n_rows, n_cols = grid.shape
+    trow = row + _DROW[action]
+    tcol = col + _DCOL[action]
+    if trow < 0 or trow >= n_rows or tcol < 0 or tcol >= n_cols:
+        # Bumping the border means entering one's own cell.
+        trow, tcol = row, col
+    cell = grid[trow, tcol]
+    hit = False
+    rescued = False
+    if cell == OBSTACLE:
+        reward = REWARD_OBSTACLE
+        hit = True
+        if not thesis:
+            trow, tcol = row, col
+    elif cell == SURVIVOR:
+        reward = REWARD_RESCUE
+        grid[trow, tcol] = EMPTY
+        rescued = True
+    else:
+        reward = REWARD_MOVE
+    if grid[trow, tcol] == CHARGER:
+        battery = battery + CHARGE
+        if not thesis and battery > max_battery:
+            battery = max_battery
+    else:
+        battery = battery - 1
+    reward -= max_battery - battery
+    return trow, tcol, battery, reward, hit, rescued
+
+
+@njit(cache=True)
+def is_terminal(survivors_left, battery):
+    return survivors_left == 0 or battery <= 0
+
+
+@njit(cache=True)
+def sample_layout(rng, n_rows, n_cols, n_obstacles, n_survivors, n_chargers):
+    """Distinct uniformly drawn cells for every element, then the agent on an empty one.
+
+    A partial Fisher-Yates shuffle: the first cells drawn become obstacles, then survivors,
+    then chargers, then the agent's start. Returns ``(grid, row, col)``.
+    """
+    n_cells = n_rows * n_cols
+    cells = np.arange(n_cells)
+    n_draw = n_obstacles + n_survivors + n_chargers + 1
+    for i in range(n_draw):
+        j = rng.integers(i, n_cells)
+        cells[i], cells[j] = cells[j], cells[i]
+    grid = np.zeros((n_rows, n_cols), dtype=np.int8)
+    k = 0
+    for code, count in ((OBSTACLE, n_obstacles), (SURVIVOR, n_survivors), (CHARGER, n_chargers)):
+        for _ in range(count):
+            grid[cells[k] // n_cols, cells[k] % n_cols] = code
+            k += 1
+    return grid, cells[k] // n_cols, cells[k] % n_cols
+
+
+@njit(cache=True)
+def count_survivors(grid):
+    n = 0
+    for v in grid.ravel():
+        if v == SURVIVOR:
+            n += 1
+    return n

@@ -1,0 +1,125 @@
+"""One rule model for every extractor.
+
+A ``Rule`` maps a condition to an action. The condition is either
+
+- a set of exact states (the thesis's form): grid + agent position, packed with
+  ``dzenv.keys.pack_key(..., n_battery=1)``, so the battery does not count; or
+- a conjunction of ``Predicate``s over the named symbolic features (``dzenv.features``), each
+  allowing a set of values (one value reads ``up = obstacle``, several ``up in {empty, charger}``).
+
+A ``RuleSet`` is an ordered decision list: when several rules fire, the first one decides.
+(K-means rules over exact states never overlap, so order only matters for predicate rules.)
+Formats (thesis text, JSON, readable text) live in ``extractors.formats``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dzenv.batch import StateBatch
+from dzenv.features import FEATURE_NAMES, FEATURES
+
+NO_RULE = -1
+_FEATURE_INDEX = {name: i for i, name in enumerate(FEATURE_NAMES)}
+
+
+@dataclass(frozen=True)
+class Predicate:
+    feature: str
+    values: tuple[str, ...]
+
+    def __post_init__(self):
+        if self.feature not in _FEATURE_INDEX:
+            raise ValueError(f"unknown feature {self.feature!r}; allowed: "
+                             f"{', '.join(FEATURE_NAMES)}")
+        labels = FEATURES[_FEATURE_INDEX[self.feature]].values
+        bad = [v for v in self.values if v not in labels]
+        if bad or not self.values:
+            raise ValueError(f"feature {self.feature!r} has no value {bad[0] if bad else ''!r};"
+                             f" allowed: {', '.join(labels)}")
+        # One canonical order, so that equal predicates compare and serialise equal.
+        object.__setattr__(self, "values", tuple(v for v in labels if v in self.values))
+
+    @property
+    def codes(self) -> np.ndarray:
+        labels = FEATURES[_FEATURE_INDEX[self.feature]].values
+        return np.array([labels.index(v) for v in self.values], dtype=np.int64)
+
+    def mask(self, features: np.ndarray) -> np.ndarray:
+        return np.isin(features[:, _FEATURE_INDEX[self.feature]], self.codes)
+
+
+@dataclass
+class Rule:
+    action: int
+    predicates: tuple[Predicate, ...] | None = None
+    states: np.ndarray | None = None  # int64 keys (grid + position), see module doc
+    support: int = 0
+    confidence: float = 0.0
+    stats: dict = field(default_factory=dict)  # extractor-specific: PM, NM, IG, cluster, ...
+
+    def __post_init__(self):
+        if (self.predicates is None) == (self.states is None):
+            raise ValueError("a rule has either predicates or exact states, not both or neither")
+        if not 0 <= int(self.action) < 4:
+            raise ValueError(f"rule action must be 0..3, got {self.action!r}")
+        self.action = int(self.action)
+        if self.states is not None:
+            self.states = np.unique(np.asarray(self.states, dtype=np.int64))
+        else:
+            self.predicates = tuple(self.predicates)
+
+    @property
+    def is_exact(self) -> bool:
+        return self.states is not None
+
+    @property
+    def n_conditions(self) -> int:
+        """Predicates in a conjunction; for exact-state rules, the number of states."""
+        return len(self.states) if self.is_exact else len(self.predicates)
+
+    def fires(self, keys: np.ndarray, features: np.ndarray) -> np.ndarray:
+        """Boolean mask over a batch, given its ``n_battery=1`` keys and symbolic features."""
+        if self.is_exact:
+            return np.isin(keys, self.states)
+        mask = np.ones(len(features), dtype=bool)
+        for p in self.predicates:
+            mask &= p.mask(features)
+        return mask
+
+
+@dataclass
+class RuleSet:
+    rules: list[Rule]
+    n_rows: int
+    n_cols: int
+    max_battery: int
+    meta: dict = field(default_factory=dict)  # extractor name, parameters, ...
+
+    def __len__(self) -> int:
+        return len(self.rules)
+
+    @property
+    def n_conditions(self) -> int:
+        return sum(r.n_conditions for r in self.rules)
+
+    def which_rule(self, states: StateBatch) -> np.ndarray:
+        """Index of the first rule that fires for each state, ``NO_RULE`` (-1) where none."""
+        keys = states.keys(1)
+        features = states.symbolic(self.max_battery)
+        out = np.full(len(states), NO_RULE, dtype=np.int64)
+        for i, rule in enumerate(self.rules):
+            free = out == NO_RULE
+            if not free.any():
+                break
+            hit = free & rule.fires(keys, features)
+            out[hit] = i
+        return out
+
+    def predict(self, states: StateBatch) -> np.ndarray:
+        """The action of the first rule that fires, ``NO_RULE`` (-1) where none fires."""
+        idx = self.which_rule(states)
+        actions = np.array([r.action for r in self.rules] + [NO_RULE], dtype=np.int64)
+        return actions[idx]  # idx -1 picks the trailing NO_RULE
