@@ -20,15 +20,26 @@ if ENV_ID not in registry:
 
 
 def make(config: EnvConfig | None = None, view: str | None = None, **kwargs):
-    """``gymnasium.make`` for a config, wrapped in a view: None, "flat", "symbolic" or "key"."""
+    """``gymnasium.make`` for a config, wrapped in a view: None, "flat", "symbolic" or "key".
+
+    Keyword arguments that are ``EnvConfig`` fields build the config (or override fields of
+    ``config``); the rest (``render_mode``, ``disable_env_checker``, ...) go to ``gymnasium.make``.
+    """
+    import dataclasses
+
     import gymnasium
 
-    cfg = config or EnvConfig(**kwargs)
-    env = gymnasium.make(ENV_ID, **cfg.kwargs(), **({} if config is None else kwargs))
     views = {None: None, "flat": FlatObservation, "symbolic": SymbolicObservation,
              "key": StateKeyObservation}
     if view not in views:
         raise ValueError(f"view must be one of None, 'flat', 'symbolic', 'key'; got {view!r}")
+    fields = {f.name for f in dataclasses.fields(EnvConfig) if f.init}
+    overrides = {k: kwargs.pop(k) for k in list(kwargs) if k in fields}
+    if config is None:
+        cfg = EnvConfig(**overrides)
+    else:
+        cfg = config.replace(**overrides) if overrides else config
+    env = gymnasium.make(ENV_ID, **cfg.kwargs(), **kwargs)
     return env if views[view] is None else views[view](env)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from dzenv.features import symbolic_features_batch
 from dzenv.keys import pack_key, unpack_keys
-from dzenv.wrappers import flat_encode
+from dzenv.wrappers import flat_encode, flat_size
 
 
 @dataclass
@@ -80,6 +80,9 @@ class StateBatch:
 
     def flat(self, max_battery: int) -> np.ndarray:
         b = self.known_batteries(max_battery)
+        if len(self) == 0:  # np.stack refuses an empty list
+            n_rows, n_cols = self.grids.shape[1:]
+            return np.zeros((0, flat_size(n_rows, n_cols, max_battery)), dtype=np.float32)
         return np.stack([flat_encode(self.grids[i], (self.rows[i], self.cols[i]), b[i],
                                      max_battery) for i in range(len(self))])
 

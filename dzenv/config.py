@@ -32,7 +32,13 @@ class EnvConfig:
     n_cols: int = field(init=False)
 
     def __post_init__(self):
-        if self.rules not in RULE_SETS:
+        # NumPy integers pass validation but would break ``json.dumps(config.kwargs())``.
+        for name in ("size", "n_obstacles", "n_survivors", "n_chargers", "max_battery",
+                     "max_steps"):
+            value = getattr(self, name)
+            if isinstance(value, np.integer):
+                object.__setattr__(self, name, int(value))
+        if not isinstance(self.rules, str) or self.rules not in RULE_SETS:
             raise ValueError(f"rules must be one of {', '.join(RULE_SETS)}; got {self.rules!r}")
         _check_int("max_battery", self.max_battery, 1)
         _check_int("max_steps", self.max_steps, 1)

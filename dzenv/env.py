@@ -98,7 +98,14 @@ class DisasterZoneEnv(gym.Env):
         r, c = (int(v) for v in state.agent_pos)
         if not (0 <= r < cfg.n_rows and 0 <= c < cfg.n_cols):
             raise ValueError(f"agent_pos {state.agent_pos} lies off the grid")
-        self._state = DZState(grid.copy(), (r, c), int(state.battery), int(state.steps))
+        battery, steps = int(state.battery), int(state.steps)
+        # Outside these bounds the observation would leave observation_space (or be clipped
+        # and stop being Markov).
+        if not 0 <= battery <= cfg.battery_cap:
+            raise ValueError(f"battery must lie in 0..{cfg.battery_cap}, got {state.battery!r}")
+        if steps < 0:
+            raise ValueError(f"steps must be at least 0, got {state.steps!r}")
+        self._state = DZState(grid.copy(), (r, c), battery, steps)
         self._survivors_left = int(count_survivors(grid))
 
     # --- Gymnasium API -------------------------------------------------------------------

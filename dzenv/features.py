@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from dzenv.world import SURVIVOR, CHARGER
+from dzenv.world import CHARGER, SURVIVOR
 
 CELL_LABELS = ("empty", "obstacle", "survivor", "charger", "wall")
 DIRECTION_LABELS = ("none", "here", "up", "down", "left", "right")

@@ -31,7 +31,8 @@ def pack_key(grid, row, col, battery, n_battery):
     g = 0
     flat = grid.ravel()
     for i in range(flat.size - 1, -1, -1):
-        g = g * 4 + flat[i]
+        # Widen before adding: as plain Python (``py_func``), NumPy 2 would keep int8 and overflow.
+        g = g * 4 + np.int64(flat[i])
     b = 0 if n_battery == 1 else battery
     return (g * (n_rows * n_cols) + row * n_cols + col) * n_battery + b
 

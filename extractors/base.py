@@ -26,7 +26,7 @@ import numpy as np
 
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
-from extractors.ruleset import RuleSet
+from extractors.ruleset import RuleSet, state_keys
 
 ENTRY_POINT_GROUP = "dzrules.extractors"
 
@@ -78,7 +78,7 @@ class Experience:
     @cached_property
     def keys(self) -> np.ndarray:
         """Grid + position keys (``n_battery=1``), the thesis's notion of a state."""
-        return self.states.keys(1)
+        return state_keys(self.states)
 
     @cached_property
     def flat(self) -> np.ndarray:

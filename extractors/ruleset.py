@@ -17,12 +17,30 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from dzenv.batch import StateBatch
 from dzenv.features import FEATURE_NAMES, FEATURES
+from dzenv.keys import pack_key
 
 NO_RULE = -1
 _FEATURE_INDEX = {name: i for i, name in enumerate(FEATURE_NAMES)}
+
+
+@njit(cache=True)
+def _pack_keys(grids, rows, cols):
+    out = np.empty(grids.shape[0], dtype=np.int64)
+    for i in range(grids.shape[0]):
+        out[i] = pack_key(grids[i], rows[i], cols[i], 0, 1)
+    return out
+
+
+def state_keys(states: StateBatch) -> np.ndarray:
+    """``states.keys(1)`` compiled: a Q-table of millions of states would take seconds per call
+    through the per-state Python loop."""
+    if len(states) == 0:
+        return np.empty(0, dtype=np.int64)
+    return _pack_keys(states.grids, states.rows, states.cols)
 
 
 @dataclass(frozen=True)
@@ -107,14 +125,25 @@ class RuleSet:
 
     def which_rule(self, states: StateBatch) -> np.ndarray:
         """Index of the first rule that fires for each state, ``NO_RULE`` (-1) where none."""
-        keys = states.keys(1)
-        features = states.symbolic(self.max_battery)
+        keys = state_keys(states)
         out = np.full(len(states), NO_RULE, dtype=np.int64)
+        if not len(states) or not self.rules:
+            return out
+        exact = [i for i, r in enumerate(self.rules) if r.is_exact]
+        # All exact rules in one sorted lookup: twenty np.isin calls over millions of keys
+        # cost seconds each. The lowest rule index per key is the first rule that fires.
+        exact_first = _first_exact_rule(self.rules, exact, keys) if exact else None
+        features = None
         for i, rule in enumerate(self.rules):
             free = out == NO_RULE
             if not free.any():
                 break
-            hit = free & rule.fires(keys, features)
+            if rule.is_exact:
+                hit = free & (exact_first == i)
+            else:
+                if features is None:
+                    features = states.symbolic(self.max_battery)
+                hit = free & rule.fires(keys, features)
             out[hit] = i
         return out
 
@@ -123,3 +152,21 @@ class RuleSet:
         idx = self.which_rule(states)
         actions = np.array([r.action for r in self.rules] + [NO_RULE], dtype=np.int64)
         return actions[idx]  # idx -1 picks the trailing NO_RULE
+
+
+def _first_exact_rule(rules, exact, keys) -> np.ndarray:
+    """For each key, the lowest index among the exact-state rules holding it, or NO_RULE."""
+    all_keys = np.concatenate([rules[i].states for i in exact])
+    owner = np.concatenate([np.full(len(rules[i].states), i, dtype=np.int64) for i in exact])
+    order = np.lexsort((owner, all_keys))  # by key, then by rule index
+    all_keys, owner = all_keys[order], owner[order]
+    first = np.ones(len(all_keys), dtype=bool)
+    first[1:] = all_keys[1:] != all_keys[:-1]
+    all_keys, owner = all_keys[first], owner[first]
+    out = np.full(len(keys), NO_RULE, dtype=np.int64)
+    if not len(all_keys):
+        return out
+    pos = np.minimum(np.searchsorted(all_keys, keys), len(all_keys) - 1)
+    found = all_keys[pos] == keys
+    out[found] = owner[pos[found]]
+    return out

@@ -1,0 +1,113 @@
+"""Evaluation on held-out layouts: seeds that training never uses.
+
+Held-out episode ``i`` of evaluation seed ``s`` is ``reset(seed=EVAL_SEED_BASE + s*100_000 + i)``.
+All episodes run in lockstep so that the policy is asked once per step for a whole batch of
+states (a network or a rule set is far cheaper batched than called state by state).
+
+Per episode: return; rescue rate = survivors rescued / survivors at the start; success = all
+rescued; battery death = the battery ran out with survivors left; length = steps. Each mean
+comes with its sample standard deviation across episodes (``std_*``; 0 for one episode).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from dzenv.batch import StateBatch
+from dzenv.config import EnvConfig
+from dzenv.env import DisasterZoneEnv
+
+EVAL_SEED_BASE = 1_000_000_000
+_SEEDS_PER_EVAL = 100_000
+
+Policy = Callable[[StateBatch], np.ndarray]
+
+
+def eval_seed(seed: int, i: int) -> int:
+    return EVAL_SEED_BASE + seed * _SEEDS_PER_EVAL + i
+
+
+def random_fallback(seed: int) -> Policy:
+    """Uniform random actions from a generator seeded by the evaluation seed."""
+    rng = np.random.default_rng([EVAL_SEED_BASE, seed])
+    return lambda states: rng.integers(0, 4, size=len(states)).astype(np.int64)
+
+
+def _check_actions(actions, n: int, who: str) -> np.ndarray:
+    actions = np.asarray(actions)
+    if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
+        raise ValueError(f"{who} must return int64[{n}] actions, got {actions.dtype} "
+                         f"array of shape {actions.shape}")
+    if ((actions < -1) | (actions > 3)).any():
+        raise ValueError(f"{who} returned actions outside -1 (none) and 0..3: "
+                         f"{sorted(set(actions[(actions < -1) | (actions > 3)].tolist()))}")
+    return actions.astype(np.int64)
+
+
+def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 1000,
+                    seed: int = 0, fallback: Policy | None = None) -> dict:
+    """Play ``n_episodes`` held-out episodes with ``policy(StateBatch) -> int64[N]``.
+
+    An action of -1 means "no action": ``fallback(StateBatch)`` chooses instead (default:
+    uniform random). Returns the float metrics listed in ``docs/CONTRACTS.md``.
+    """
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) \
+            or n_episodes < 1:
+        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or \
+            not 0 <= seed < (2**62 - EVAL_SEED_BASE) // _SEEDS_PER_EVAL:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if n_episodes > _SEEDS_PER_EVAL:
+        raise ValueError(f"n_episodes must be at most {_SEEDS_PER_EVAL}, got {n_episodes}")
+    fallback = fallback or random_fallback(int(seed))
+    envs = [DisasterZoneEnv(**env_config.kwargs()) for _ in range(n_episodes)]
+    start = np.empty(n_episodes)
+    for i, env in enumerate(envs):
+        start[i] = env.reset(seed=eval_seed(int(seed), i))[1]["survivors_left"]
+    returns = np.zeros(n_episodes)
+    final = [None] * n_episodes
+    active = np.arange(n_episodes)
+    while active.size:
+        states = [envs[i].get_state() for i in active]
+        batch = StateBatch(np.array([s.grid for s in states]),
+                           np.array([s.agent_pos[0] for s in states]),
+                           np.array([s.agent_pos[1] for s in states]),
+                           np.array([s.battery for s in states]))
+        actions = _check_actions(policy(batch), len(batch), "policy")
+        none = np.flatnonzero(actions < 0)
+        if none.size:
+            chosen = _check_actions(fallback(batch[none]), none.size, "fallback")
+            if (chosen < 0).any():
+                raise ValueError("fallback must choose an action 0..3 for every state")
+            actions[none] = chosen
+        still = []
+        for i, a in zip(active, actions, strict=True):
+            _, reward, terminated, truncated, info = envs[i].step(int(a))
+            returns[i] += reward
+            if terminated or truncated:
+                final[i] = info
+            else:
+                still.append(i)
+        active = np.array(still, dtype=np.int64)
+    left = np.array([f["survivors_left"] for f in final], dtype=float)
+    rescue = (start - left) / start
+    success = (left == 0).astype(float)
+    death = np.array([f["battery"] <= 0 and f["survivors_left"] > 0 for f in final], float)
+    length = np.array([f["steps"] for f in final], dtype=float)
+    out = {}
+    for name, values in (("return", returns), ("rescue_rate", rescue),
+                         ("success_rate", success), ("battery_death_rate", death),
+                         ("length", length)):
+        mean_name = name if name.endswith("rate") else f"mean_{name}"
+        out[mean_name] = float(values.mean())
+        out[f"std_{name}"] = float(values.std(ddof=1)) if n_episodes > 1 else 0.0
+    out["n_episodes"] = float(n_episodes)
+    return out
+
+
+def evaluate_agent(agent, env_config: EnvConfig | None = None, n_episodes: int = 1000,
+                   seed: int = 0) -> dict:
+    """``evaluate_policy`` with the agent's greedy ``predict`` (on its own config by default)."""
+    return evaluate_policy(agent.predict, env_config or agent.env_config, n_episodes, seed)

@@ -1,0 +1,202 @@
+"""Sun's two-level agent: tabular Q-learning below, RER rules (``extractors.rer_core``) on top.
+
+``QTableAgent.learn`` delegates here when its ``top_level`` is "stochastic" or "weighted".
+Every step: observe x, choose an action (below), step, Q-update the bottom level (the same
+update as ``agents.qtable_fast``, faithful or not), then feed the step to RER with the TD test
+computed from the Q-values before the update. Action choice:
+
+- with probability epsilon (the agent's schedule) a uniform random action: the bottom level's
+  own exploration, drawn exactly as plain ``qtable`` draws it;
+- otherwise, when no rule matches x, the bottom level's greedy action;
+- "stochastic": the top level decides with probability ``p_rules`` (Boltzmann at
+  ``temperature`` over the best success ratio (PM+1)/(PM+NM+2) of the matching rules of each
+  action), else the bottom level's greedy action;
+- "weighted": Boltzmann at ``temperature`` over ``w_bottom * Qn(x, a) + w_rules * R(a)``, with
+  Qn the state's Q-values scaled to [0, 1] and R(a) as above (0 for actions no rule backs).
+
+Layouts and exploration come from the agent's ``rng`` (so with ``p_rules = 0`` the Q-table is
+bit for bit plain ``qtable``'s); the top level's draws come from a second generator seeded from
+the agent's seed, so that using the rules does not shift the layout stream. The learnt rules
+stay on the agent: ``agent.rer_`` (the ``RuleStore``, it continues on the next ``learn``) and
+``agent.rer_rules_`` (a ``RuleSet``, read by the ``rer`` extractor's online mode).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from agents.base import CURVE_COLUMNS
+from dzenv.features import symbolic_features
+from dzenv.layout import parse_map
+from dzenv.world import count_survivors, is_terminal, sample_layout, step_world
+from extractors.rer import store_ruleset
+from extractors.rer_core import RERParams, RuleStore
+
+TWO_LEVEL_DEFAULTS = {
+    "p_rules": 0.15,      # stochastic: share of decisions the rules take when one matches
+    "temperature": 0.1,   # Boltzmann temperature within a level
+    "w_bottom": 0.5,      # weighted: weight of the scaled Q-values
+    "w_rules": 0.5,       # weighted: weight of the rules' success ratios
+    "order": "ratio",     # decision-list order of agent.rer_rules_ (extractors.rer.ORDERS)
+    **RERParams().asdict(),
+}
+TOP_LEVEL_SEED = 0x7E1  # the top level's generator: default_rng([seed, TOP_LEVEL_SEED])
+
+
+def two_level_params(agent) -> tuple[dict, RERParams]:
+    """The agent's ``two_level`` dict over ``TWO_LEVEL_DEFAULTS``; unknown names are an error."""
+    given = dict(agent.params.get("two_level") or {})
+    unknown = sorted(set(given) - set(TWO_LEVEL_DEFAULTS))
+    if unknown:
+        raise ValueError(f"two_level has no parameter {unknown[0]!r}; allowed: "
+                         f"{', '.join(sorted(TWO_LEVEL_DEFAULTS))}")
+    p = {**TWO_LEVEL_DEFAULTS, **given}
+    for name in ("p_rules", "w_bottom", "w_rules"):
+        if isinstance(p[name], bool) or not isinstance(p[name], (int, float)) \
+                or not 0.0 <= p[name] <= 1.0:
+            raise ValueError(f"two_level {name} must be a number in [0, 1], got {p[name]!r}")
+    if isinstance(p["temperature"], bool) or not isinstance(p["temperature"], (int, float)) \
+            or p["temperature"] <= 0:
+        raise ValueError(f"two_level temperature must be a positive number, "
+                         f"got {p['temperature']!r}")
+    rer = RERParams(**{k: p[k] for k in RERParams.__dataclass_fields__})
+    return p, rer
+
+
+def _boltzmann(values: np.ndarray, allowed: np.ndarray, temperature: float,
+               rng: np.random.Generator) -> int:
+    v = np.where(allowed, values / temperature, -np.inf)
+    w = np.exp(v - v.max())
+    return int(np.searchsorted(np.cumsum(w), rng.random() * w.sum(), side="right").clip(0, 3))
+
+
+def _argmax(row) -> int:
+    # Ties to the lowest action, as np.argmax and the compiled learner.
+    best = 0
+    for a in range(1, 4):
+        if row[a] > row[best]:
+            best = a
+    return best
+
+
+def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
+    """Train ``agent`` (a ``QTableAgent``) for ``budget`` episodes with rules on top; returns
+    the learning curve (``agents.base.CURVE_COLUMNS``) and leaves the Q-table, ``rer_`` and
+    ``rer_rules_`` on the agent."""
+    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 0:
+        raise ValueError(f"budget must be a whole number of episodes >= 0, got {budget!r}")
+    mode = agent.params["top_level"]
+    if mode not in ("stochastic", "weighted"):
+        raise ValueError(f"top_level must be 'stochastic' or 'weighted', got {mode!r}")
+    tl, rer_params = two_level_params(agent)
+    cfg, p = agent.env_config, agent.params
+    alpha, gamma = float(p["alpha"]), float(p["gamma"])
+    eps_decay, eps_min = float(p["epsilon_decay"]), float(p["epsilon_min"])
+    epsilon = float(getattr(agent, "_epsilon", p["epsilon"]))
+    faithful = bool(agent.faithful)
+    rng = agent.rng
+    top_rng = getattr(agent, "_top_rng", None) or np.random.default_rng(
+        [agent.seed, TOP_LEVEL_SEED])
+    store = getattr(agent, "rer_", None)
+    if store is None or store.params != rer_params:
+        store = RuleStore(rer_params)
+    q = {k: list(v) for k, v in zip(agent.table_keys().tolist(),
+                                    agent.table_q_values().tolist(), strict=True)}
+    fixed = parse_map(cfg.layout) if cfg.layout is not None else None
+    cap = cfg.battery_cap
+    rows = []
+    n_top = n_steps = 0
+    for _ in tqdm(range(int(budget)), desc="two-level", disable=not progress, leave=False):
+        if fixed is not None:
+            grid, (row, col) = fixed[0].copy(), fixed[1]
+        else:
+            grid, row, col = sample_layout(rng, cfg.n_rows, cfg.n_cols, cfg.n_obstacles,
+                                           cfg.n_survivors, cfg.n_chargers)
+        battery, steps, total = cfg.max_battery, 0, 0.0
+        left = start = int(count_survivors(grid))
+        key = agent.key_of(grid, row, col, battery)
+        while True:
+            codes = symbolic_features(grid, row, col, battery, cfg.max_battery)
+            qx = q.get(key)
+            if rng.random() < epsilon:
+                action = int(rng.integers(0, 4))
+            else:
+                action, used_top = _choose(mode, tl, store, codes, qx, top_rng)
+                n_top += used_top
+            row, col, battery, reward, _, rescued = step_world(
+                grid, row, col, battery, action, cfg.max_battery, cfg.thesis)
+            steps += 1
+            left -= int(rescued)
+            total += reward
+            terminated = bool(is_terminal(left, battery))
+            truncated = steps >= cfg.max_steps
+            key2 = agent.key_of(grid, row, col, min(battery, cap))
+            qy = q.get(key2)
+            # RER's TD test on the values before this step's update, as Sun's loop orders it.
+            q_xa = 0.0 if qx is None else qx[action]
+            max_qy = 0.0 if qy is None else max(qy)
+            store.observe(codes, action,
+                          bool(store.is_positive(reward, q_xa, max_qy, terminated)))
+            _q_update(q, key, key2, action, reward, terminated, alpha, gamma, faithful)
+            key = key2
+            if terminated or truncated:
+                break
+        n_steps += steps
+        store.end_episode()
+        rows.append((total, start - left, steps, battery <= 0))
+        epsilon = max(eps_min, epsilon * eps_decay)
+
+    keys = np.fromiter(q.keys(), dtype=np.int64, count=len(q))
+    agent.set_q_table(keys, np.array(list(q.values()), dtype=np.float64).reshape(-1, 4))
+    agent._epsilon = epsilon
+    agent._top_rng = top_rng
+    agent.rer_ = store
+    agent.rer_rules_ = store_ruleset(
+        store, cfg.n_rows, cfg.n_cols, cfg.max_battery, order=tl["order"],
+        meta={"extractor": "rer", "mode": "online", "top_level": mode, "order": tl["order"],
+              "params": tl, "episodes": int(agent.episodes_trained_ + budget)})
+    agent.top_level_share_ = n_top / n_steps if n_steps else 0.0
+    first = int(agent.episodes_trained_)
+    agent.episodes_trained_ = first + int(budget)
+    curve = pd.DataFrame(rows, columns=list(CURVE_COLUMNS[1:]))
+    curve.insert(0, "episode", np.arange(first, first + len(rows)))
+    return curve.astype({"rescued": np.int64, "steps": np.int64, "battery_out": bool})
+
+
+def _choose(mode, tl, store, codes, qx, top_rng) -> tuple[int, int]:
+    """Exploitation step: ``(action, 1 if the rules took part else 0)``."""
+    qrow = np.zeros(4) if qx is None else np.asarray(qx)
+    hit, ratio = store.match_actions(codes)
+    if not hit.any():
+        return _argmax(qrow), 0
+    if mode == "stochastic":
+        if top_rng.random() >= tl["p_rules"]:
+            return _argmax(qrow), 0
+        return _boltzmann(ratio, hit, tl["temperature"], top_rng), 1
+    span = qrow.max() - qrow.min()
+    qn = (qrow - qrow.min()) / span if span > 0 else np.full(4, 0.5)
+    value = tl["w_bottom"] * qn + tl["w_rules"] * np.where(hit, ratio, 0.0)
+    return _boltzmann(value, np.ones(4, dtype=bool), tl["temperature"], top_rng), 1
+
+
+def _q_update(q, key, key2, action, reward, terminated, alpha, gamma, faithful) -> None:
+    """The update of ``agents.qtable_fast.train``, on a dict of 4-lists."""
+    if faithful:
+        # The thesis's listing updates the post-step state's row, bootstrapping from it too.
+        row = q.get(key2)
+        if row is None:
+            row = q[key2] = [0.0, 0.0, 0.0, 0.0]
+        target = reward if terminated else reward + gamma * max(row)
+        row[action] += alpha * (target - row[action])
+        return
+    boot = 0.0
+    if not terminated:
+        nxt = q.get(key2)
+        if nxt is not None:
+            boot = max(nxt)
+    row = q.get(key)
+    if row is None:
+        row = q[key] = [0.0, 0.0, 0.0, 0.0]
+    row[action] += alpha * (reward + gamma * boot - row[action])

@@ -1,0 +1,244 @@
+"""Presets (``presets.toml``), ``--set SECTION.KEY=VALUE`` overrides, and their validation.
+
+Everything a study runs with is resolved here, before any work starts, so that a typo fails in
+the first second with one line naming the allowed keys instead of an hour into a sweep.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import inspect
+import json
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+PRESETS_PATH = Path(__file__).with_name("presets.toml")
+SECTIONS = ("env", "budget", "agents", "extractors", "experience", "validator", "eval")
+# Arguments the harness fills in per cell; a preset or --set may not override them.
+_RESERVED = {"agent", "env_config", "seed", "self", "policy", "fallback_fn"}
+
+
+class HarnessError(ValueError):
+    """Bad input to the harness: the CLI prints it as one line and exits with status 2."""
+
+
+@dataclass
+class StudyConfig:
+    """One study's fully resolved settings (JSON-ready)."""
+
+    preset: str
+    env: dict
+    agents: dict = field(default_factory=dict)       # name -> {"budget": int, "params": {}}
+    extractors: dict = field(default_factory=dict)   # name -> params
+    experience: dict = field(default_factory=dict)
+    validator: dict = field(default_factory=dict)
+    eval: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# --- presets ---------------------------------------------------------------------------------
+def load_presets(path: Path = PRESETS_PATH) -> dict[str, dict]:
+    try:
+        with open(path, "rb") as fh:
+            presets = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise HarnessError(f"{path}: not valid TOML ({exc})") from exc
+    for name, preset in presets.items():
+        unknown = sorted(set(preset) - set(SECTIONS) - {"description"})
+        if unknown:
+            raise HarnessError(f"{path}: preset {name!r} has unknown section {unknown[0]!r}; "
+                               f"allowed: {', '.join(SECTIONS)}, description")
+    return presets
+
+
+def get_preset(name: str, path: Path = PRESETS_PATH) -> dict:
+    presets = load_presets(path)
+    if name not in presets:
+        raise HarnessError(f"unknown preset {name!r}; allowed: {', '.join(presets)}")
+    return copy.deepcopy(presets[name])
+
+
+# --- --set parsing ---------------------------------------------------------------------------
+_INT = re.compile(r"[+-]?\d[\d_]*")
+_WORDS = {"true": True, "false": False, "null": None, "none": None}
+
+
+def parse_value(text: str):
+    """A JSON-ish literal: int (``1_000`` too), float, true/false, null/none, a JSON list or
+    quoted string; anything else is the string itself. Never ``eval``."""
+    stripped = text.strip()
+    if stripped.lower() in _WORDS:
+        return _WORDS[stripped.lower()]
+    if _INT.fullmatch(stripped):
+        return int(stripped.replace("_", ""))
+    try:
+        value = json.loads(stripped)
+    except json.JSONDecodeError:
+        return text
+    if isinstance(value, dict):
+        raise HarnessError(f"--set value {text!r}: tables are not parameter values")
+    return value
+
+
+def parse_override(item: str) -> tuple[tuple[str, ...], object]:
+    key, sep, raw = item.partition("=")
+    path = tuple(key.strip().split("."))
+    if not sep or not all(path):
+        raise HarnessError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. "
+                           "agents.qtable.alpha=0.2 or env.rules=thesis")
+    if path[0] not in SECTIONS:
+        raise HarnessError(f"--set {key!r}: unknown section {path[0]!r}; allowed: "
+                           f"{', '.join(SECTIONS)}")
+    depth = 3 if path[0] in ("agents", "extractors") else 2
+    if len(path) != depth:
+        example = {"agents": "agents.qtable.alpha", "extractors": "extractors.kmeans.k"}
+        raise HarnessError(f"--set {key!r}: expected {example.get(path[0], path[0] + '.KEY')}")
+    return path, parse_value(raw)
+
+
+def apply_overrides(preset: dict, items: list[str]) -> dict:
+    for item in items:
+        path, value = parse_override(item)
+        node = preset
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+        node[path[-1]] = value
+    return preset
+
+
+# --- validation ------------------------------------------------------------------------------
+def check_value(where: str, value, default):
+    """``value`` converted to ``default``'s type, or a HarnessError naming both types."""
+    ok = True
+    if default is None or value is None:
+        ok = value is None or default is None
+    elif isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif isinstance(default, str):
+        # String parameters are often modes next to booleans ("auto" | true | false).
+        ok = isinstance(value, (str, bool))
+    elif isinstance(default, (list, tuple)):
+        ok = isinstance(value, (list, tuple))
+        value = type(default)(value) if ok else value
+    if not ok:
+        raise HarnessError(f"{where}: expected {type(default).__name__} like {default!r}, "
+                           f"got {type(value).__name__} {value!r}")
+    return value
+
+
+def check_params(where: str, params: dict, defaults: dict) -> dict:
+    out = {}
+    for key, value in params.items():
+        if key not in defaults:
+            allowed = ", ".join(sorted(defaults)) or "none"
+            raise HarnessError(f"{where}: unknown key {key!r}; allowed: {allowed}")
+        out[key] = check_value(f"{where}.{key}", value, defaults[key])
+    return out
+
+
+def signature_defaults(fn) -> dict:
+    """Keyword parameters of ``fn`` the user may set, with their defaults."""
+    return {name: p.default for name, p in inspect.signature(fn).parameters.items()
+            if name not in _RESERVED and p.default is not inspect.Parameter.empty
+            and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+
+
+def env_defaults() -> dict:
+    from dzenv.config import EnvConfig
+
+    return {f.name: f.default for f in dataclasses.fields(EnvConfig) if f.init}
+
+
+def _library_defaults() -> dict[str, dict]:
+    try:
+        from agents.evaluate import evaluate_agent
+        from extractors.experience import collect_experience
+        from extractors.validator import RuleValidator
+    except ModuleNotFoundError as exc:
+        raise HarnessError(f"this checkout lacks {exc.name}; the harness needs "
+                           "agents.evaluate, extractors.experience and extractors.validator"
+                           ) from exc
+    return {"experience": signature_defaults(collect_experience),
+            "validator": signature_defaults(RuleValidator.__init__),
+            "eval": signature_defaults(evaluate_agent)}
+
+
+def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
+            extractor_names: list[str], presets_path: Path = PRESETS_PATH) -> StudyConfig:
+    """The preset with ``--set`` overrides applied, checked against the classes it names."""
+    from agents import agent_class
+    from dzenv.config import EnvConfig
+    from extractors import extractor_class
+
+    raw = apply_overrides(get_preset(preset_name, presets_path), overrides)
+    env = check_params("env", raw.get("env", {}), env_defaults())
+    try:
+        EnvConfig(**env)
+    except ValueError as exc:
+        raise HarnessError(f"env: {exc}") from exc
+    budgets = check_params("budget", raw.get("budget", {}), {"episodes": 1, "steps": 1})
+
+    agents = {}
+    agent_sections = raw.get("agents", {})
+    for name in sorted(set(agent_names) | _overridden(overrides, "agents")):
+        cls = agent_class(name)
+        section = dict(agent_sections.get(name, {}))
+        budget = section.pop("budget", budgets.get(cls.budget_unit))
+        if budget is None:
+            raise HarnessError(f"preset {preset_name!r} sets no budget for agent {name!r}; "
+                               f"use --set agents.{name}.budget=N ({cls.budget_unit})")
+        budget = check_value(f"agents.{name}.budget", budget, 1)
+        if budget < 1:
+            raise HarnessError(f"agents.{name}.budget must be positive, got {budget}")
+        params = check_params(f"agents.{name}", section, cls.defaults)
+        if name in agent_names:
+            agents[name] = {"budget": budget, "budget_unit": cls.budget_unit, "params": params}
+
+    extractors = {}
+    extractor_sections = raw.get("extractors", {})
+    for name in sorted(set(extractor_names) | _overridden(overrides, "extractors")):
+        cls = extractor_class(name)
+        params = check_params(f"extractors.{name}", extractor_sections.get(name, {}),
+                              cls.defaults)
+        if name in extractor_names:
+            extractors[name] = params
+
+    lib = _library_defaults()
+    return StudyConfig(
+        preset=preset_name, env=env, agents=agents, extractors=extractors,
+        experience=check_params("experience", raw.get("experience", {}), lib["experience"]),
+        validator=check_params("validator", raw.get("validator", {}), lib["validator"]),
+        eval=check_params("eval", raw.get("eval", {}), lib["eval"]),
+    )
+
+
+def _overridden(overrides: list[str], section: str) -> set[str]:
+    # A --set for an agent outside the study is still checked, so its typo is not lost silently.
+    return {path[1] for path, _ in map(parse_override, overrides) if path[0] == section}
+
+
+def digest(obj) -> str:
+    """A short stable hash of JSON-ready settings, to tell whether a finished cell still
+    matches the study that asks for it."""
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def flatten(obj, prefix: str = "") -> dict:
+    if not isinstance(obj, dict):
+        return {prefix: obj}
+    out = {}
+    for key, value in obj.items():
+        out.update(flatten(value, f"{prefix}.{key}" if prefix else str(key)))
+    return out

@@ -1,0 +1,170 @@
+"""``python -m benchmarks.run``: the study harness's command line (see docs/harness.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EPILOG = """\
+examples:
+  python -m benchmarks.run --preset tiny --agent qtable --extractor kmeans
+  python -m benchmarks.run --preset small --agent all --extractor all --n-seeds 5 --jobs 2
+  python -m benchmarks.run --preset thesis --set env.rules=thesis --agent qtable \\
+      --extractor kmeans --out results/thesis-reproduction
+  python -m benchmarks.run --preset tiny --agent qtable --extractor tree \\
+      --set agents.qtable.alpha=0.2 --set agents.qtable.budget=5000 --set eval.n_episodes=100
+  python -m benchmarks.run --agent all --extractor all --executor ray --ray-address auto
+  python -m benchmarks.run --list
+
+--set keys: env.KEY (size, n_obstacles, n_survivors, n_chargers, max_battery, max_steps,
+rules, layout), agents.AGENT.budget and agents.AGENT.PARAM, extractors.EXTRACTOR.PARAM,
+experience.KEY, validator.KEY, eval.n_episodes, budget.episodes / budget.steps. Values are
+literals (5000, 0.2, true, null, thesis, "[64, 64]"); a value must have its default's type.
+
+A rerun with the same --out skips finished cells and retries failed ones. Bad input exits
+with status 2 and one line."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.run", epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Train RL agents on DisasterZone, extract rules from each, validate the "
+                    "rules and compare: one cell per (agent, extractor, seed), each agent "
+                    "trained once per seed and shared by every extractor.")
+    p.add_argument("--agent", nargs="+", default=["qtable"], metavar="NAME",
+                   help="agents to train, or 'all' (default: qtable)")
+    p.add_argument("--extractor", nargs="+", default=["kmeans"], metavar="NAME",
+                   help="rule extractors, or 'all' including plugins (default: kmeans)")
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seeds", nargs="+", type=int, metavar="K",
+                       help="seeds to run, e.g. --seeds 0 1 2 (default: 0)")
+    seeds.add_argument("--n-seeds", type=int, metavar="N", help="seeds 0..N-1")
+    p.add_argument("--preset", default="tiny",
+                   help="named preset from benchmarks/presets.toml (default: tiny)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="KEY=VALUE", help="override one preset value (repeatable)")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="study folder (default: runs/<preset>; the published study lives "
+                        "under results/, written with an explicit --out)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="parallel worker processes for the local executor (default: 1)")
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local processes, or one Ray task of one CPU per (agent, seed)")
+    p.add_argument("--ray-address", metavar="ADDR",
+                   help="Ray cluster to join, e.g. auto or ray://head:10001 "
+                        "(default: start a local one)")
+    p.add_argument("--list", action="store_true",
+                   help="list agents, extractors (plugins included) and presets, then exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bars or log lines")
+    return p
+
+
+def expand(names: list[str], available: list[str]) -> list[str]:
+    """``all`` -> every registered name; otherwise the names, once each, in the given order."""
+    if "all" in names:
+        return list(available)
+    return list(dict.fromkeys(names))
+
+
+def list_everything() -> str:
+    from agents import agent_class, available_agents
+    from benchmarks.config import load_presets
+    from extractors import extractor_class
+    from extractors.base import _entry_points
+
+    lines = ["agents:"]
+    for name in available_agents():
+        cls = agent_class(name)
+        lines.append(f"  {name:<10} budget in {cls.budget_unit}; parameters: "
+                     f"{_params(cls.defaults)}")
+    lines.append("extractors (entry points 'dzrules.extractors', plugins included):")
+    for name, ep in sorted(_entry_points().items()):
+        try:
+            detail = f"parameters: {_params(extractor_class(name).defaults)}"
+        except Exception as exc:  # a broken plugin is listed, not fatal
+            detail = f"FAILS TO LOAD: {exc}"
+        lines.append(f"  {name:<10} {ep.value}; {detail}")
+    lines.append("presets (benchmarks/presets.toml):")
+    for name, preset in load_presets().items():
+        lines.append(f"  {name:<10} {preset.get('description', '')}")
+    return "\n".join(lines)
+
+
+def _loadable_extractors(names: list[str], quiet: bool) -> list[str]:
+    """For ``--extractor all``: a plugin that fails to load is skipped with a warning, not
+    fatal (naming it explicitly still is)."""
+    from extractors import PluginLoadError, extractor_class
+
+    ok = []
+    for name in names:
+        try:
+            extractor_class(name)
+            ok.append(name)
+        except PluginLoadError as exc:
+            if not quiet:
+                print(f"warning: skipping {exc}", file=sys.stderr)
+    return ok
+
+
+def _params(defaults: dict) -> str:
+    return ", ".join(f"{k}={v!r}" for k, v in defaults.items()) or "none"
+
+
+def run(args, command: list[str]) -> int:
+    from agents import available_agents
+    from benchmarks.config import HarnessError, resolve
+    from benchmarks.executors import make_executor
+    from benchmarks.report import write_report
+    from benchmarks.study import run_study
+    from extractors import available_extractors
+
+    if args.n_seeds is not None and args.n_seeds < 1:
+        raise HarnessError(f"--n-seeds must be at least 1, got {args.n_seeds}")
+    seeds = list(range(args.n_seeds)) if args.n_seeds else list(dict.fromkeys(args.seeds or [0]))
+    if any(s < 0 for s in seeds):
+        raise HarnessError(f"seeds must be non-negative, got {seeds}")
+    try:  # everything here is checking input: any ValueError names a bad value
+        agents = expand(args.agent, available_agents())
+        extractors = expand(args.extractor, _loadable_extractors(available_extractors(),
+                                                                 args.quiet))
+        config = resolve(args.preset, args.overrides, agents, extractors)
+        executor = make_executor(args.executor, args.jobs, args.ray_address, quiet=args.quiet)
+    except ValueError as exc:
+        raise HarnessError(str(exc)) from exc
+    out = args.out or Path("runs") / args.preset
+    progress = not args.quiet and args.jobs == 1 and args.executor == "local"
+    cells = run_study(config, seeds, out, executor, command, quiet=args.quiet,
+                      train_progress=progress,
+                      log=lambda msg: print(msg, file=sys.stderr))
+    paths = write_report(out, cells, config.as_dict(), command)
+    if not args.quiet:
+        print(f"report: {paths['report']}", file=sys.stderr)
+    failed = sum(1 for c in cells if not (c.folder(out) / "metrics.json").is_file())
+    return 1 if failed else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.config import HarnessError
+    from extractors import PluginLoadError
+
+    args = build_parser().parse_args(argv)
+    command = [Path(sys.executable).name, "-m", "benchmarks.run",
+               *(sys.argv[1:] if argv is None else argv)]
+    try:
+        if args.list:
+            print(list_everything())
+            return 0
+        return run(args, command)
+    except (HarnessError, PluginLoadError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: finished cells are kept; rerun the same command to resume",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

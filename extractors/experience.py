@@ -1,0 +1,213 @@
+"""Collecting an agent's experience, and rolling policies out in lock-step.
+
+``rollout`` plays many episodes side by side and asks the policy once per step for all running
+episodes: a neural agent's per-call overhead then counts once per step, not once per state.
+The layouts come from ``env.reset(seed=...)`` of real environments, so they are exactly the
+layouts every other part of the harness sees for those seeds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+import dzenv
+from agents.base import Agent
+from dzenv.batch import StateBatch
+from dzenv.config import EnvConfig
+from extractors.base import Experience, Transitions
+from extractors.ruleset import state_keys
+
+try:
+    from agents.evaluate import EVAL_SEED_BASE
+except ImportError:  # agents/evaluate.py not written yet; the value is fixed in CONTRACTS.md
+    EVAL_SEED_BASE = 1_000_000_000
+
+TRAIN_SEED_STRIDE = 100_000  # training layouts of run ``seed``: seed * stride + i
+Policy = Callable[[StateBatch], np.ndarray]
+
+
+@dataclass
+class Rollout:
+    """Every step of the episodes played: ``states[t] --actions[t], rewards[t]--> next_states[t]``;
+    per episode (in the order of ``seeds``): return, survivors rescued and at the start."""
+
+    states: StateBatch
+    next_states: StateBatch
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    episode: np.ndarray
+    returns: np.ndarray
+    rescued: np.ndarray
+    survivors: np.ndarray
+
+    @property
+    def success(self) -> np.ndarray:
+        return self.rescued == self.survivors
+
+
+def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy, *,
+            epsilon: float = 0.0, rng: np.random.Generator | None = None,
+            n_parallel: int = 64) -> Rollout:
+    """Play one episode per seed with ``policy(StateBatch) -> int64[N]`` (actions 0..3), taking
+    a uniformly random action instead with probability ``epsilon`` (drawn from ``rng``)."""
+    if not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"epsilon must lie in [0, 1], got {epsilon!r}")
+    rng = rng if rng is not None else np.random.default_rng(0)
+    seeds = [int(s) for s in seeds]
+    n_eps = len(seeds)
+    returns = np.zeros(n_eps)
+    rescued = np.zeros(n_eps, dtype=np.int64)
+    survivors = np.zeros(n_eps, dtype=np.int64)
+    obs_before, obs_after, acts, rews, terms, eps = [], [], [], [], [], []
+    envs = [make_env() for _ in range(min(n_parallel, n_eps))]
+    try:
+        for wave in range(0, n_eps, len(envs) or 1):
+            ids = list(range(wave, min(wave + len(envs), n_eps)))
+            obs = {}
+            for env, i in zip(envs, ids, strict=False):
+                obs[i], info = env.reset(seed=seeds[i])
+                survivors[i] = info["survivors_left"]
+            running = list(zip(envs, ids, strict=False))
+            while running:
+                batch = StateBatch.from_observations([obs[i] for _, i in running])
+                actions = np.asarray(policy(batch), dtype=np.int64)
+                if actions.shape != (len(running),) or actions.min() < 0 or actions.max() > 3:
+                    raise ValueError("policy must return one action 0..3 per state")
+                if epsilon > 0:
+                    explore = rng.random(len(running)) < epsilon
+                    actions = np.where(explore, rng.integers(0, 4, len(running)), actions)
+                still = []
+                for (env, i), a in zip(running, actions, strict=True):
+                    nxt, reward, terminated, truncated, info = env.step(int(a))
+                    obs_before.append(obs[i])
+                    obs_after.append(nxt)
+                    acts.append(int(a))
+                    rews.append(float(reward))
+                    terms.append(bool(terminated))
+                    eps.append(i)
+                    returns[i] += reward
+                    rescued[i] += int(info["rescued"])
+                    obs[i] = nxt
+                    if not (terminated or truncated):
+                        still.append((env, i))
+                running = still
+    finally:
+        for env in envs:
+            env.close()
+    return Rollout(StateBatch.from_observations(obs_before), StateBatch.from_observations(obs_after),
+                   np.array(acts, dtype=np.int64), np.array(rews), np.array(terms, dtype=bool),
+                   np.array(eps, dtype=np.int64), returns, rescued, survivors)
+
+
+def training_seeds(seed: int, n: int, offset: int = 0) -> list[int]:
+    """Layout seeds for training-side rollouts of run ``seed``, checked to stay below the
+    held-out block (``EVAL_SEED_BASE``)."""
+    first = int(seed) * TRAIN_SEED_STRIDE + offset
+    if first < 0 or first + n > EVAL_SEED_BASE:
+        raise ValueError(f"training seeds {first}..{first + n - 1} leave [0, {EVAL_SEED_BASE}): "
+                         "use a smaller seed or fewer episodes")
+    return list(range(first, first + n))
+
+
+def _rows(batch: StateBatch) -> np.ndarray:
+    n = len(batch)
+    return np.concatenate([batch.grids.reshape(n, -1).astype(np.int64), batch.rows[:, None],
+                           batch.cols[:, None], batch.batteries[:, None]], axis=1)
+
+
+def _greedy(agent: Agent, states: StateBatch, q_values: np.ndarray) -> np.ndarray:
+    # The base predict is the argmax of action_values: reuse the values already computed
+    # instead of asking again for millions of table states.
+    if type(agent).predict is Agent.predict:
+        return np.argmax(q_values, axis=1).astype(np.int64)
+    return np.asarray(agent.predict(states), dtype=np.int64)
+
+
+def collect_experience(agent: Agent, env_config: EnvConfig, *, n_episodes: int = 200,
+                       seed: int = 0, epsilon: float = 0.1,
+                       max_states: int | None = None) -> Experience:
+    """Roll ``agent`` out epsilon-greedily on training layouts and package what it knows.
+
+    ``states``: the agent's ``visited_states()`` when it has them (a Q-table's keys, in table
+    order, so ``q_values`` line up with ``table_q_values()``), followed by any rolled-out states
+    the table lacks; otherwise the distinct rolled-out states. ``transitions`` index into them.
+    ``max_states`` keeps the rolled-out states the transitions need (truncating the transitions
+    if even those are too many) and fills up with a seeded sample of the table.
+    """
+    if max_states is not None and max_states < 1:
+        raise ValueError(f"max_states must be a positive integer or None, got {max_states!r}")
+    rng = np.random.default_rng([int(seed), 0x5EED])
+    ro = rollout(lambda: dzenv.make(env_config), training_seeds(seed, n_episodes), agent.predict,
+                 epsilon=epsilon, rng=rng)
+    both = StateBatch.concat([ro.states, ro.next_states])
+    _, first, inverse = np.unique(_rows(both), axis=0, return_index=True, return_inverse=True)
+    # Number distinct states in order of first visit: reproducible and readable.
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    visited = both[first[order]]
+    idx = rank[inverse.ravel()]
+    t = len(ro.actions)
+    src, dst = idx[:t], idx[t:]
+
+    table = agent.visited_states()
+    n_table = 0
+    if table is not None and len(table):
+        n_table = len(table)
+        has_battery = bool((table.batteries >= 0).any())
+        vb = visited.batteries if has_battery else np.full(len(visited), -1, dtype=np.int64)
+        index = pd.MultiIndex.from_arrays([state_keys(table), table.batteries])
+        pos = index.get_indexer(pd.MultiIndex.from_arrays([state_keys(visited), vb]))
+        new = pos < 0
+        pos[new] = n_table + np.arange(int(new.sum()))
+        src, dst = pos[src], pos[dst]
+        extra_states = visited[np.flatnonzero(new)]
+        table_q = (agent.table_q_values() if hasattr(agent, "table_q_values")
+                   else agent.action_values(table))
+        extra_q = agent.action_values(extra_states) if len(extra_states) else np.empty((0, 4))
+        states = StateBatch.concat([table, extra_states])
+        q_values = np.concatenate([np.asarray(table_q, dtype=np.float64),
+                                   np.asarray(extra_q, dtype=np.float64).reshape(-1, 4)])
+    else:
+        states = visited
+        q_values = np.asarray(agent.action_values(states), dtype=np.float64)
+
+    keep_t = np.arange(t)
+    if max_states is not None and len(states) > max_states:
+        states, q_values, src, dst, keep_t = _cap(states, q_values, src, dst, max_states, rng)
+    transitions = Transitions(src, ro.actions[keep_t], ro.rewards[keep_t], dst,
+                              ro.terminated[keep_t], ro.episode[keep_t])
+    return Experience(
+        env_config=env_config, states=states, q_values=q_values,
+        actions=_greedy(agent, states, q_values), teacher=agent.action_values,
+        make_env=lambda: dzenv.make(env_config), transitions=transitions, seed=int(seed),
+        extra={"agent": getattr(agent, "name", type(agent).__name__),
+               "n_table_states": int(min(n_table, len(states))), "n_episodes": int(n_episodes),
+               "epsilon": float(epsilon), "rollout_mean_return": float(ro.returns.mean())
+               if len(ro.returns) else float("nan")},
+    )
+
+
+def _cap(states, q_values, src, dst, max_states, rng):
+    """At most ``max_states`` states, keeping the transitions' ones first."""
+    # Cumulative count of distinct states touched by transitions 0..t: cut where it passes the cap.
+    touched = np.stack([src, dst], axis=1).ravel()
+    _, first = np.unique(touched, return_index=True)
+    new_at = np.zeros(len(touched), dtype=np.int64)
+    new_at[first] = 1
+    per_transition = new_at.reshape(-1, 2).sum(axis=1).cumsum()
+    keep_t = np.flatnonzero(per_transition <= max_states)
+    needed = np.unique(np.concatenate([src[keep_t], dst[keep_t]]))
+    rest = np.setdiff1d(np.arange(len(states)), needed)
+    n_fill = max_states - len(needed)
+    fill = np.sort(rng.choice(rest, size=min(n_fill, len(rest)), replace=False)) \
+        if n_fill > 0 else np.empty(0, dtype=np.int64)
+    kept = np.union1d(needed, fill)
+    remap = np.full(len(states), -1, dtype=np.int64)
+    remap[kept] = np.arange(len(kept))
+    return (states[kept], q_values[kept], remap[src[keep_t]], remap[dst[keep_t]], keep_t)

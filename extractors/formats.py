@@ -1,0 +1,362 @@
+"""Rule files: the thesis's text format, JSON, and one readable line per rule.
+
+The thesis's format (chapter 5's example, chapter 6's parser) lists, per rule::
+
+    IF
+    <blank>
+    . . . C          one grid per state: rows of ``. X S C A``, single spaces between cells,
+    A S . C          the agent ``A`` drawn over its cell
+    <blank>          a blank line after each grid
+    THEN Right
+    <blank>
+    ----
+    <blank>
+
+The format is lossy in one way the thesis shares: the cell under the agent is not written, and
+reads back as empty. A state whose agent stands on a charger (or, under thesis rules, an
+obstacle) therefore comes back as a different key. Everything else round-trips exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from dzenv.keys import key_space_size, pack_key, unpack_keys
+from dzenv.world import ACTION_NAMES, CELL_SYMBOLS
+from extractors.ruleset import Predicate, Rule, RuleSet
+
+JSON_FORMAT = "dzrules-rules"
+JSON_VERSION = 1
+_CODES = {s: i for i, s in enumerate(CELL_SYMBOLS)}
+_SYMBOL_BYTES = np.frombuffer("".join(CELL_SYMBOLS).encode(), dtype=np.uint8)
+_CHUNK_STATES = 50_000  # states per write: bounded memory, few system calls
+
+
+class RuleFormatError(ValueError):
+    """A rule file that cannot be read; ``line`` is the 1-based line number, when known."""
+
+    def __init__(self, message: str, line: int | None = None):
+        self.line = line
+        super().__init__(f"line {line}: {message}" if line is not None else message)
+
+
+# --- atomic writes --------------------------------------------------------------------------
+def atomic_write(path: str | Path, chunks: Iterable[str]) -> Path:
+    """Write text chunks to ``path`` through a temporary file in the same folder, then rename,
+    so that readers never see half a file and a failure leaves the old file in place."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+            for chunk in chunks:
+                fh.write(chunk)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+# --- thesis text: writing -------------------------------------------------------------------
+def _require_exact(ruleset: RuleSet) -> None:
+    for i, rule in enumerate(ruleset.rules):
+        if not rule.is_exact:
+            raise ValueError(f"rule {i} has predicates: the thesis's text format lists exact "
+                             "states only; use to_readable() or to_json() for predicate rules")
+
+
+def _grid_block(keys: np.ndarray, n_rows: int, n_cols: int) -> str:
+    """The grids of many states, each followed by a blank line, built as one byte array:
+    a Python loop per cell would take minutes for the thesis's 30 million lines."""
+    grids, rows, cols, _ = unpack_keys(keys, n_rows, n_cols, 1)
+    n = len(keys)
+    chars = _SYMBOL_BYTES[grids]
+    chars[np.arange(n), rows, cols] = ord("A")
+    line_len = 2 * n_cols  # W symbols, W - 1 spaces, a newline
+    block = np.full((n, n_rows * line_len + 1), ord(" "), dtype=np.uint8)
+    body = block[:, : n_rows * line_len].reshape(n, n_rows, line_len)
+    body[:, :, 0::2] = chars
+    body[:, :, -1] = ord("\n")
+    block[:, -1] = ord("\n")
+    return block.tobytes().decode("ascii")
+
+
+def iter_thesis_text(ruleset: RuleSet, chunk_states: int = _CHUNK_STATES) -> Iterator[str]:
+    """The thesis text in chunks of at most ``chunk_states`` grids, for streaming."""
+    _require_exact(ruleset)
+    for rule in ruleset.rules:
+        yield "IF\n\n"
+        for start in range(0, len(rule.states), chunk_states):
+            yield _grid_block(rule.states[start : start + chunk_states],
+                              ruleset.n_rows, ruleset.n_cols)
+        yield f"THEN {ACTION_NAMES[rule.action]}\n\n----\n\n"
+
+
+def to_thesis_text(ruleset: RuleSet) -> str:
+    return "".join(iter_thesis_text(ruleset))
+
+
+def write_thesis_text(ruleset: RuleSet, path: str | Path) -> Path:
+    """Stream the thesis text to ``path`` atomically; memory stays bounded for any size."""
+    _require_exact(ruleset)  # fail before creating anything
+    return atomic_write(path, iter_thesis_text(ruleset))
+
+
+def text_lines(ruleset: RuleSet) -> int:
+    """Lines of the written rules, counted without writing them: the thesis text for exact-state
+    rules (IF, blank, a grid and a blank per state, THEN, blank, ----, blank), one readable line
+    per predicate rule (the thesis format cannot hold predicates)."""
+    total = 0
+    for rule in ruleset.rules:
+        total += 6 + len(rule.states) * (ruleset.n_rows + 1) if rule.is_exact else 1
+    return total
+
+
+# --- thesis text: reading -------------------------------------------------------------------
+class _ThesisParser:
+    """A line-at-a-time state machine, so that a 30-million-line file streams through."""
+
+    def __init__(self, n_rows: int | None, n_cols: int | None, max_battery: int):
+        self.shape = (n_rows, n_cols) if n_rows is not None and n_cols is not None else None
+        self.shape_line: int | None = None
+        self.max_battery = max_battery
+        self.rules: list[Rule] = []
+        self.in_body = False      # between IF and THEN
+        self.rule_line = 0        # where the current rule's IF stands
+        self.keys: list[int] = []
+        self.grid: list[list[int]] = []
+        self.grid_line = 0
+        self.agents: list[tuple[int, int]] = []
+        self.seen_if = False
+
+    def feed(self, raw: str, n: int) -> None:
+        s = raw.strip()
+        if not s:
+            if self.grid:
+                self._end_grid()
+            return
+        head = s.split(maxsplit=1)[0]
+        if head == "IF":
+            if s != "IF":
+                raise RuleFormatError(f"expected a line holding only 'IF', got {s!r}", n)
+            if self.in_body:
+                raise RuleFormatError(f"the rule begun at line {self.rule_line} has no THEN "
+                                      "before this IF", n)
+            self.in_body, self.rule_line, self.keys, self.seen_if = True, n, [], True
+        elif head == "THEN":
+            if not self.in_body:
+                raise RuleFormatError("THEN without a preceding IF", n)
+            if self.grid:
+                self._end_grid()
+            parts = s.split()
+            if len(parts) != 2 or parts[1] not in ACTION_NAMES:
+                got = parts[1] if len(parts) > 1 else ""
+                raise RuleFormatError(f"unknown action {got!r} in {s!r}; allowed: "
+                                      f"{', '.join(ACTION_NAMES)}", n)
+            if not self.keys:
+                raise RuleFormatError(f"the rule begun at line {self.rule_line} lists no states",
+                                      n)
+            states = np.array(self.keys, dtype=np.int64)
+            self.rules.append(Rule(action=ACTION_NAMES.index(parts[1]), states=states,
+                                   support=len(np.unique(states))))
+            self.in_body = False
+        elif set(s) == {"-"}:
+            if self.in_body:
+                raise RuleFormatError(f"separator '----' inside the rule begun at line "
+                                      f"{self.rule_line}: missing THEN", n)
+        else:
+            if not self.in_body:
+                where = "after THEN (missing IF?)" if self.seen_if else "before the first IF"
+                raise RuleFormatError(f"grid row {s!r} {where}", n)
+            self._row(s, n)
+
+    def _row(self, s: str, n: int) -> None:
+        cells = s.split()
+        codes = []
+        for c, sym in enumerate(cells):
+            if sym == "A":
+                self.agents.append((len(self.grid), c))
+                codes.append(0)  # the thesis's parser: the agent's cell reads as empty
+            elif sym in _CODES:
+                codes.append(_CODES[sym])
+            else:
+                raise RuleFormatError(f"unknown symbol {sym!r} in column {c + 1}; allowed: "
+                                      ". X S C A, single spaces between cells", n)
+        if not self.grid:
+            self.grid_line = n
+        elif len(codes) != len(self.grid[0]):
+            raise RuleFormatError(f"ragged grid: this row has {len(codes)} cells, the grid's "
+                                  f"first row (line {self.grid_line}) has {len(self.grid[0])}", n)
+        self.grid.append(codes)
+
+    def _end_grid(self) -> None:
+        n, where = self.grid_line, f"the grid at line {self.grid_line}"
+        if len(self.agents) != 1:
+            what = "no agent 'A'" if not self.agents else f"{len(self.agents)} agents 'A'"
+            raise RuleFormatError(f"{where} has {what}; a state has exactly one", n)
+        shape = (len(self.grid), len(self.grid[0]))
+        if self.shape is None:
+            try:
+                key_space_size(shape[0], shape[1], 1)
+            except ValueError as exc:
+                raise RuleFormatError(str(exc), n) from None
+            self.shape, self.shape_line = shape, n
+        elif shape != self.shape:
+            first = (f"the first grid (line {self.shape_line})" if self.shape_line
+                     else "the expected shape")
+            raise RuleFormatError(f"{where} is {shape[0]}x{shape[1]}, {first} is "
+                                  f"{self.shape[0]}x{self.shape[1]}", n)
+        (r, c), = self.agents
+        grid = np.array(self.grid, dtype=np.int8)
+        self.keys.append(int(pack_key(grid, r, c, 0, 1)))
+        self.grid, self.agents = [], []
+
+    def finish(self, last_line: int) -> RuleSet:
+        if self.in_body:
+            raise RuleFormatError(f"the rule begun at line {self.rule_line} has no THEN "
+                                  "(end of file)", last_line)
+        if self.shape is None:
+            raise RuleFormatError("no rules found: expected IF, grids, THEN <action>, ----",
+                                  last_line or None)
+        return RuleSet(self.rules, self.shape[0], self.shape[1], self.max_battery,
+                       meta={"source": "thesis-text"})
+
+
+def parse_thesis_lines(lines: Iterable[str], n_rows: int | None = None,
+                       n_cols: int | None = None, max_battery: int = 20) -> RuleSet:
+    """Parse lines of the thesis's format (a file handle streams). ``n_rows``/``n_cols``, when
+    given, fix the grid shape; otherwise the first grid sets it. The file does not hold the
+    battery, so ``max_battery`` is the caller's."""
+    parser = _ThesisParser(n_rows, n_cols, max_battery)
+    n = 0
+    for n, line in enumerate(lines, start=1):
+        parser.feed(line, n)
+    return parser.finish(n)
+
+
+def parse_thesis_text(text: str, n_rows: int | None = None, n_cols: int | None = None,
+                      max_battery: int = 20) -> RuleSet:
+    return parse_thesis_lines(text.splitlines(), n_rows, n_cols, max_battery)
+
+
+def read_thesis_file(path: str | Path, n_rows: int | None = None, n_cols: int | None = None,
+                     max_battery: int = 20) -> RuleSet:
+    """Stream a rule file; undecodable bytes are a ``RuleFormatError`` with the line number."""
+
+    def lines(fh):
+        for n, raw in enumerate(fh, start=1):
+            try:
+                yield raw.decode("utf-8")
+            except UnicodeDecodeError:
+                raise RuleFormatError("not UTF-8 text", n) from None
+
+    with open(path, "rb") as fh:
+        return parse_thesis_lines(lines(fh), n_rows, n_cols, max_battery)
+
+
+# --- JSON -----------------------------------------------------------------------------------
+def _plain(value):
+    """numpy scalars and arrays to JSON values (stats and meta may hold them)."""
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+
+
+def _rule_dict(rule: Rule) -> dict:
+    return {
+        "action": ACTION_NAMES[rule.action],
+        "predicates": None if rule.is_exact else [
+            {"feature": p.feature, "values": list(p.values)} for p in rule.predicates],
+        "states": rule.states.tolist() if rule.is_exact else None,
+        "support": int(rule.support),
+        "confidence": float(rule.confidence),
+        "stats": rule.stats,
+    }
+
+
+def to_json(ruleset: RuleSet, indent: int | None = None) -> str:
+    """JSON that ``from_json`` reads back equal: floats are written in full (repr)."""
+    doc = {
+        "format": JSON_FORMAT, "version": JSON_VERSION,
+        "n_rows": ruleset.n_rows, "n_cols": ruleset.n_cols, "max_battery": ruleset.max_battery,
+        "meta": ruleset.meta,
+        "rules": [_rule_dict(r) for r in ruleset.rules],
+    }
+    return json.dumps(doc, default=_plain, indent=indent)
+
+
+def from_json(text: str) -> RuleSet:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise RuleFormatError(f"not valid JSON: {exc.msg}", exc.lineno) from None
+    if not isinstance(doc, dict) or doc.get("format") != JSON_FORMAT:
+        raise RuleFormatError(f"not a {JSON_FORMAT} JSON document")
+    if doc.get("version") != JSON_VERSION:
+        raise RuleFormatError(f"rule file version {doc.get('version')!r} unsupported; "
+                              f"this reader knows {JSON_VERSION}")
+    rules = []
+    try:
+        for i, r in enumerate(doc["rules"]):
+            if r["action"] not in ACTION_NAMES:
+                raise RuleFormatError(f"rule {i}: unknown action {r['action']!r}; allowed: "
+                                      f"{', '.join(ACTION_NAMES)}")
+            preds = r.get("predicates")
+            states = r.get("states")
+            rules.append(Rule(
+                action=ACTION_NAMES.index(r["action"]),
+                predicates=None if preds is None else tuple(
+                    Predicate(p["feature"], tuple(p["values"])) for p in preds),
+                states=None if states is None else np.array(states, dtype=np.int64),
+                support=int(r.get("support", 0)),
+                confidence=float(r.get("confidence", 0.0)),
+                stats=dict(r.get("stats") or {}),
+            ))
+        return RuleSet(rules, int(doc["n_rows"]), int(doc["n_cols"]), int(doc["max_battery"]),
+                       meta=dict(doc.get("meta") or {}))
+    except RuleFormatError:
+        raise
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
+        raise RuleFormatError(f"damaged rule document: {type(exc).__name__}: {exc}") from None
+
+
+def write_json(ruleset: RuleSet, path: str | Path) -> Path:
+    return atomic_write(path, [to_json(ruleset)])
+
+
+def read_json(path: str | Path) -> RuleSet:
+    return from_json(Path(path).read_text(encoding="utf-8"))
+
+
+# --- readable text --------------------------------------------------------------------------
+def _predicate_text(p: Predicate) -> str:
+    if len(p.values) == 1:
+        return f"{p.feature} = {p.values[0]}"
+    return f"{p.feature} in {{{', '.join(p.values)}}}"
+
+
+def rule_text(rule: Rule) -> str:
+    """``IF up = obstacle AND survivor = left THEN Left (support 1234, confidence 0.97)``."""
+    if rule.is_exact:
+        n = len(rule.states)
+        cond = f"state is one of {n} listed state{'s' if n != 1 else ''}"
+    else:
+        cond = " AND ".join(_predicate_text(p) for p in rule.predicates) or "TRUE"
+    return (f"IF {cond} THEN {ACTION_NAMES[rule.action]} "
+            f"(support {int(rule.support)}, confidence {rule.confidence:.2f})")
+
+
+def to_readable(ruleset: RuleSet) -> str:
+    """One line per rule, in decision-list order (the first rule that fires decides)."""
+    return "".join(rule_text(r) + "\n" for r in ruleset.rules)

@@ -1,0 +1,175 @@
+"""Sun-style rule extraction as the thesis (chapter 5): cluster the Q-vectors, one rule each.
+
+Normalise the Q-vectors, k-means (k = 20, n_init = 10, fixed random_state), and for every
+cluster a rule ``IF the state is one of the cluster's states THEN argmax(centroid)``. Past
+``minibatch_threshold`` points the clustering runs as ``MiniBatchKMeans`` on float32, which keeps
+the whole thesis-preset Q-table within seconds (``benchmarks/kmeans_speed.py``).
+
+``generalise=True`` describes each cluster by feature predicates instead (see docs/rules.md), so
+that its rules fire on states never seen in training.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+from sklearn.cluster import KMeans, MiniBatchKMeans
+from sklearn.exceptions import ConvergenceWarning
+
+from dzenv.features import FEATURES
+from extractors.base import Experience, Extractor
+from extractors.ruleset import Predicate, Rule, RuleSet
+
+NORMALISATIONS = ("minmax", "max", "state", "none")
+DUPLICATES = ("mean", "none")
+
+
+def normalise_q(q: np.ndarray, how: str) -> np.ndarray:
+    """``minmax``: global min-max to [0, 1] (the thesis's text); ``max``: divide by the global
+    maximum (the thesis's listing); ``state``: min-max within each state; ``none``."""
+    q = np.asarray(q, dtype=np.float64)
+    if how == "none":
+        return q.copy()
+    if how == "minmax":
+        lo, hi = q.min(), q.max()
+        return (q - lo) / (hi - lo) if hi > lo else np.zeros_like(q)
+    if how == "max":
+        hi = q.max()
+        if hi == 0:
+            raise ValueError("normalise='max' divides by the largest Q-value, which is 0 here; "
+                             "use normalise='minmax'")
+        return q / hi
+    if how == "state":
+        lo = q.min(axis=1, keepdims=True)
+        span = q.max(axis=1, keepdims=True) - lo
+        return np.divide(q - lo, span, out=np.zeros_like(q), where=span > 0)
+    raise ValueError(f"normalise must be one of {', '.join(NORMALISATIONS)}; got {how!r}")
+
+
+def shared_predicates(features: np.ndarray, min_share: float) -> tuple[Predicate, ...]:
+    """For each feature, the fewest values (most frequent first) that cover at least
+    ``min_share`` of the rows; features whose set would be every value are left out."""
+    preds = []
+    for j, feat in enumerate(FEATURES):
+        counts = np.bincount(features[:, j], minlength=len(feat.values))
+        order = np.argsort(-counts, kind="stable")
+        cum = np.cumsum(counts[order]) / max(len(features), 1)
+        n_keep = int(np.searchsorted(cum, min_share - 1e-12) + 1)
+        keep = order[:n_keep]
+        if n_keep < len(feat.values):
+            preds.append(Predicate(feat.name, tuple(feat.values[v] for v in keep)))
+    return tuple(preds)
+
+
+class KMeansExtractor(Extractor):
+    """Parameters (see docs/rules.md for the choices):
+
+    ``n_clusters`` (20, the thesis's listing), ``n_init`` (10), ``random_state`` (0);
+    ``normalise``: "minmax" (default), "max" (the listing), "state", "none";
+    ``duplicates``: "mean" (default: states that differ only in battery, the same grid and
+    position, are one point with their mean Q-vector) or "none" (one point per table state;
+    rules may then list the same grid + position; the first listed rule wins);
+    ``minibatch_threshold`` (points above which MiniBatchKMeans on float32 is used),
+    ``batch_size``; ``generalise`` (predicate rules) with ``min_share``.
+    """
+
+    name = "kmeans"
+    defaults = {"n_clusters": 20, "n_init": 10, "random_state": 0, "normalise": "minmax",
+                "duplicates": "mean", "minibatch_threshold": 200_000, "batch_size": 8192,
+                "generalise": False, "min_share": 0.9}
+
+    def fit(self, experience: Experience) -> KMeansExtractor:
+        start = time.perf_counter()
+        if self.duplicates not in DUPLICATES:
+            raise ValueError(f"duplicates must be one of {', '.join(DUPLICATES)}; "
+                             f"got {self.duplicates!r}")
+        if not 0.0 < float(self.min_share) <= 1.0:
+            raise ValueError(f"min_share must lie in (0, 1], got {self.min_share!r}")
+        if int(self.n_clusters) < 1:
+            raise ValueError(f"n_clusters must be at least 1, got {self.n_clusters!r}")
+        q_rows = np.asarray(experience.q_values, dtype=np.float64)
+        keys_rows = experience.keys
+        if len(q_rows) == 0:
+            raise ValueError("the experience holds no states to cluster")
+        if self.duplicates == "mean":
+            keys, inverse = np.unique(keys_rows, return_inverse=True)
+            inverse = inverse.ravel()
+            if len(keys) == len(keys_rows):
+                q = q_rows[np.argsort(inverse)]
+            else:
+                counts = np.bincount(inverse)
+                q = np.stack([np.bincount(inverse, weights=q_rows[:, a]) / counts
+                              for a in range(4)], axis=1)
+        else:
+            keys, inverse, q = keys_rows, np.arange(len(keys_rows)), q_rows
+        x = normalise_q(q, self.normalise)
+        labels, algorithm, inertia = self._cluster(x)
+        self.labels_ = labels
+        k = int(labels.max()) + 1
+        sizes = np.bincount(labels, minlength=k)
+        # Centroids from the members, in float64: MiniBatchKMeans's centres are running means.
+        centroids = np.stack([np.bincount(labels, weights=x[:, a], minlength=k)
+                              for a in range(4)], axis=1) / np.maximum(sizes, 1)[:, None]
+        raw_means = np.stack([np.bincount(labels, weights=q[:, a], minlength=k)
+                              for a in range(4)], axis=1) / np.maximum(sizes, 1)[:, None]
+        self.cluster_centers_ = centroids
+        own = np.argmax(q, axis=1)
+        actions = np.argmax(centroids, axis=1)
+        agree = np.bincount(labels, weights=(own == actions[labels]), minlength=k)
+        clusters = [c for c in np.argsort(-sizes, kind="stable") if sizes[c] > 0]
+        if self.generalise:
+            rules = self._generalised(experience, labels[inverse], actions, clusters,
+                                      raw_means)
+        else:
+            rules = [Rule(action=int(actions[c]), states=keys[labels == c],
+                          support=int(sizes[c]), confidence=float(agree[c] / sizes[c]),
+                          stats={"cluster": int(c), "centroid": centroids[c].tolist(),
+                                 "mean_q": raw_means[c].tolist()})
+                     for c in clusters]
+        cfg = experience.env_config
+        self.rules_ = RuleSet(rules, cfg.n_rows, cfg.n_cols, cfg.max_battery, meta={
+            "extractor": self.name, "params": self.get_params(), "algorithm": algorithm,
+            "inertia": float(inertia), "n_points": int(len(x)),
+            "fit_seconds": time.perf_counter() - start})
+        return self
+
+    def _cluster(self, x: np.ndarray):
+        k = min(int(self.n_clusters), len(x))
+        with warnings.catch_warnings():
+            # Fewer distinct Q-vectors than clusters is legitimate (a small table); the empty
+            # clusters simply yield no rule.
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            if len(x) > int(self.minibatch_threshold):
+                est = MiniBatchKMeans(n_clusters=k, n_init=int(self.n_init),
+                                      random_state=self.random_state,
+                                      batch_size=int(self.batch_size), compute_labels=True)
+                est.fit(x.astype(np.float32))
+                return est.labels_.astype(np.int64), "MiniBatchKMeans", est.inertia_
+            est = KMeans(n_clusters=k, n_init=int(self.n_init), random_state=self.random_state)
+            est.fit(x)
+            return est.labels_.astype(np.int64), "KMeans", est.inertia_
+
+    def _generalised(self, experience, row_labels, actions, clusters, raw_means):
+        feats = experience.symbolic
+        greedy = np.asarray(experience.actions)
+        rules, seen = [], set()
+        for c in clusters:
+            preds = shared_predicates(feats[row_labels == c], float(self.min_share))
+            if preds in seen:
+                continue
+            seen.add(preds)
+            fires = np.ones(len(feats), dtype=bool)
+            for p in preds:
+                fires &= p.mask(feats)
+            support = int(fires.sum())
+            conf = float((greedy[fires] == actions[c]).mean()) if support else 0.0
+            rules.append(Rule(action=int(actions[c]), predicates=preds, support=support,
+                              confidence=conf,
+                              stats={"cluster": int(c), "cluster_size": int((row_labels == c)
+                                                                            .sum()),
+                                     "mean_q": raw_means[c].tolist()}))
+        # Overlapping descriptions: the most trustworthy rule speaks first.
+        rules.sort(key=lambda r: (-r.confidence, -r.support, r.stats["cluster"]))
+        return rules

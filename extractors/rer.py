@@ -1,0 +1,244 @@
+"""``rer``: Sun's bottom-up rule learning (Rule Extraction and Refinement) as an extractor.
+
+Two sources of rules:
+
+- offline: replay ``experience.transitions`` (in episode order, at most ``max_transitions``)
+  and judge each step with the trained agent's Q-values (TD test of ``extractors.rer_core``);
+- online: take the rules a two-level agent (``agents.two_level``) learnt while it trained,
+  found as ``experience.extra["rer_rules"]`` or as the agent's ``rer_rules_`` attribute (the
+  agent behind ``experience.teacher``).
+
+``mode="auto"`` uses the online rules when there are any, else replays. The algorithm, its
+parameters and how to read the rules: ``docs/rer.md``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from dzenv.features import FEATURES
+from dzenv.world import ACTION_NAMES
+from extractors.base import Experience, Extractor
+from extractors.rer_core import N_VALUES, LearnedRule, RERParams, RuleStore, td_positive
+from extractors.ruleset import Predicate, Rule, RuleSet
+
+MODES = ("auto", "offline", "online")
+ORDERS = ("ratio", "ig")
+_PARAM_NAMES = tuple(RERParams.__dataclass_fields__)
+
+
+def order_rules(rules: list[LearnedRule], order: str = "ratio") -> list[LearnedRule]:
+    """Decision-list order for the first-match policy. ``"ratio"``: success ratio
+    (PM+1)/(PM+NM+2) first, the rule most often followed by a better-than-expected outcome;
+    ``"ig"``: IG against the action's match-all rule first. Ties go to the other key, then to
+    more specific rules, then to the store's slot order (stable sort)."""
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {order!r}")
+    n_free = [sum(int(m) == (1 << int(n)) - 1 for m, n in zip(r.masks, N_VALUES, strict=True))
+              for r in rules]
+    if order == "ratio":
+        keys = [(-r.ratio, -r.ig, f) for r, f in zip(rules, n_free, strict=True)]
+    else:
+        keys = [(-r.ig, -r.ratio, f) for r, f in zip(rules, n_free, strict=True)]
+    idx = sorted(range(len(rules)), key=keys.__getitem__)
+    return [rules[i] for i in idx]
+
+
+def to_rule(rule: LearnedRule, support: int = 0, confidence: float = 0.0) -> Rule:
+    """A ``Rule`` of the shared model; features allowing every value are left out, so a rule
+    that allows everything has no predicates (it fires everywhere)."""
+    preds = []
+    for feature, allowed in zip(FEATURES, rule.values(), strict=True):
+        if len(allowed) < len(feature.values):
+            preds.append(Predicate(feature.name, tuple(feature.values[v] for v in allowed)))
+    return Rule(rule.action, predicates=tuple(preds), support=int(support),
+                confidence=float(confidence),
+                stats={"PM": rule.pm, "NM": rule.nm, "IG": rule.ig, "ratio": rule.ratio})
+
+
+def store_ruleset(store: RuleStore, n_rows: int, n_cols: int, max_battery: int, *,
+                  order: str = "ratio", min_ig: float | None = None,
+                  codes: np.ndarray | None = None, actions: np.ndarray | None = None,
+                  meta: dict | None = None) -> RuleSet:
+    """The store's active rules as an ordered ``RuleSet``.
+
+    With ``codes`` (feature codes of states to explain) and ``actions`` (the agent's greedy
+    action there), each rule's ``support`` is the number of those states it fires on and its
+    ``confidence`` the share of them where the agent picks the rule's action; without, the
+    support is the rule's (decayed) match count PM + NM, rounded, and the confidence its
+    success ratio."""
+    learned = store.rules()
+    if min_ig is not None:
+        learned = [r for r in learned if r.ig >= min_ig]
+    learned = order_rules(learned, order)
+    if codes is not None and len(learned):
+        support, agree = rule_support(learned, codes, actions)
+        rules = [to_rule(r, s, (g / s) if s else 0.0)
+                 for r, s, g in zip(learned, support, agree, strict=True)]
+    else:
+        rules = [to_rule(r, round(r.pm + r.nm), r.ratio) for r in learned]
+    return RuleSet(rules, n_rows, n_cols, max_battery, meta=dict(meta or {}))
+
+
+@njit(cache=True)
+def _support(masks, rule_actions, codes, counts, agree_counts):
+    n_rules = masks.shape[0]
+    support = np.zeros(n_rules, dtype=np.int64)
+    agree = np.zeros(n_rules, dtype=np.int64)
+    for u in range(codes.shape[0]):
+        for i in range(n_rules):
+            ok = True
+            for d in range(codes.shape[1]):
+                if (masks[i, d] >> codes[u, d]) & 1 == 0:
+                    ok = False
+                    break
+            if ok:
+                support[i] += counts[u]
+                agree[i] += agree_counts[u, rule_actions[i]]
+    return support, agree
+
+
+def rule_support(rules: list[LearnedRule], codes: np.ndarray, actions: np.ndarray):
+    """Per rule: states fired on, and how many of those the agent gives the rule's action.
+    States are grouped by feature vector first (a Q-table's millions of states have far fewer
+    distinct feature vectors)."""
+    codes = np.asarray(codes, dtype=np.int64)
+    radix = np.concatenate([[1], np.cumprod(N_VALUES[:-1])]).astype(np.int64)
+    flat = codes @ radix
+    uniq, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
+    counts = np.bincount(inverse, minlength=len(uniq)).astype(np.int64)
+    per_action = np.zeros((len(uniq), 4), dtype=np.int64)
+    np.add.at(per_action, (inverse, np.asarray(actions, dtype=np.int64)), 1)
+    masks = np.array([r.masks for r in rules], dtype=np.int64)
+    acts = np.array([r.action for r in rules], dtype=np.int64)
+    return _support(masks, acts, np.ascontiguousarray(codes[first]), counts, per_action)
+
+
+def online_rules(experience: Experience) -> RuleSet | None:
+    """The rules a two-level agent learnt, if the experience leads to any."""
+    found = experience.extra.get("rer_rules")
+    if found is None:
+        agent = getattr(experience.teacher, "__self__", None)
+        found = getattr(agent, "rer_rules_", None)
+    if found is None or isinstance(found, RuleSet):
+        return found
+    from extractors.formats import from_json  # a JSON document, e.g. read from a results file
+
+    return from_json(found)
+
+
+def replay_arrays(experience: Experience, params: RERParams, max_transitions: int | None):
+    """Feature codes, actions, positive flags and episode ends of the transitions to replay."""
+    tr = experience.transitions
+    if tr is None or len(tr.action) == 0:
+        raise ValueError("rer offline mode needs experience.transitions (recorded steps); "
+                         "collect them with extractors.experience.collect_experience")
+    order = np.argsort(np.asarray(tr.episode), kind="stable")
+    if max_transitions is not None:
+        order = order[:max_transitions]
+    s, ns = np.asarray(tr.state)[order], np.asarray(tr.next_state)[order]
+    a = np.asarray(tr.action, dtype=np.int64)[order]
+    q = np.asarray(experience.q_values, dtype=np.float64)
+    if q.shape != (len(experience.states), 4):
+        q = np.asarray(experience.teacher(experience.states), dtype=np.float64)
+    positive = td_positive(params, np.asarray(tr.reward)[order],
+                                          q[s, a], q[ns].max(axis=1),
+                                          np.asarray(tr.terminated, dtype=bool)[order])
+    episode = np.asarray(tr.episode)[order]
+    ends = np.ones(len(order), dtype=bool)
+    ends[:-1] = episode[1:] != episode[:-1]
+    return experience.symbolic[s], a, positive, ends
+
+
+class RERExtractor(Extractor):
+    """Sun's RER rules over the named symbolic features; see ``docs/rer.md``."""
+
+    name = "rer"
+    defaults = {
+        "mode": "auto",
+        **RERParams().asdict(),
+        "max_transitions": 100_000,
+        "order": "ratio",
+        "min_ig": None,
+    }
+
+    def _check(self) -> RERParams:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}; got {self.mode!r}")
+        if self.order not in ORDERS:
+            raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {self.order!r}")
+        mt = self.max_transitions
+        if mt is not None and (isinstance(mt, bool) or not isinstance(mt, (int, np.integer))
+                               or mt < 1):
+            raise ValueError(f"max_transitions must be a positive integer or None, got {mt!r}")
+        if self.min_ig is not None and not isinstance(self.min_ig, (int, float)):
+            raise ValueError(f"min_ig must be a number or None, got {self.min_ig!r}")
+        return RERParams(**{k: getattr(self, k) for k in _PARAM_NAMES})
+
+    def fit(self, experience: Experience) -> RERExtractor:
+        params = self._check()
+        cfg = experience.env_config
+        found = online_rules(experience) if self.mode != "offline" else None
+        if self.mode == "online" and found is None:
+            raise ValueError("rer mode 'online' needs the rules of a two-level agent "
+                             "(qtable with top_level 'stochastic' or 'weighted'); this "
+                             "experience has none: use mode 'offline' or 'auto'")
+        meta = {"extractor": self.name, "params": self.get_params()}
+        if found is not None:
+            self.rules_ = self._rescore(found, experience, meta)
+            return self
+        codes, actions, positive, ends = replay_arrays(experience, params, self.max_transitions)
+        store = RuleStore(params)
+        store.replay(codes, actions, positive, ends)
+        self.store_ = store
+        meta.update(mode="offline", n_transitions=int(len(actions)),
+                    positive_share=float(positive.mean()), order=self.order)
+        self.rules_ = store_ruleset(store, cfg.n_rows, cfg.n_cols, cfg.max_battery,
+                                    order=self.order, min_ig=self.min_ig,
+                                    codes=experience.symbolic, actions=experience.actions,
+                                    meta=meta)
+        return self
+
+    def _rescore(self, found: RuleSet, experience: Experience, meta: dict) -> RuleSet:
+        """The online rules, with support and confidence measured on this experience."""
+        rules = [r for r in found.rules
+                 if self.min_ig is None or r.stats.get("IG", np.inf) >= self.min_ig]
+        learned = [_learned_of(r) for r in rules]
+        if learned:
+            support, agree = rule_support(learned, experience.symbolic, experience.actions)
+        else:
+            support = agree = []
+        out = [Rule(r.action, predicates=r.predicates, support=int(s),
+                    confidence=(g / s) if s else 0.0, stats=dict(r.stats))
+               for r, s, g in zip(rules, support, agree, strict=True)]
+        meta.update(mode="online", order=found.meta.get("order", "ratio"),
+                    learned_meta=found.meta)
+        return RuleSet(out, found.n_rows, found.n_cols, found.max_battery, meta=meta)
+
+
+def _learned_of(rule: Rule) -> LearnedRule:
+    names = [f.name for f in FEATURES]
+    masks = [(1 << len(f.values)) - 1 for f in FEATURES]
+    for p in rule.predicates:
+        masks[names.index(p.feature)] = int(sum(1 << int(c) for c in p.codes))
+    st = rule.stats
+    return LearnedRule(rule.action, tuple(masks), float(st.get("PM", 0.0)),
+                       float(st.get("NM", 0.0)), float(st.get("IG", 0.0)))
+
+
+def rule_line(rule: Rule) -> str:
+    """``IF up in {empty, charger} AND survivor = left THEN Left  (PM 12.3, NM 1.2, IG 2.71)``."""
+    parts = []
+    for p in rule.predicates:
+        parts.append(f"{p.feature} = {p.values[0]}" if len(p.values) == 1
+                     else f"{p.feature} in {{{', '.join(p.values)}}}")
+    cond = " AND ".join(parts) or "TRUE"
+    st = rule.stats
+    return (f"IF {cond} THEN {ACTION_NAMES[rule.action]}  "
+            f"(PM {st['PM']:.1f}, NM {st['NM']:.1f}, IG {st['IG']:.2f})")
+
+
+def to_text(ruleset: RuleSet) -> str:
+    """One line per rule in decision-list order, with RER's statistics."""
+    return "".join(rule_line(r) + "\n" for r in ruleset.rules)

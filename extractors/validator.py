@@ -1,0 +1,320 @@
+"""The RuleValidator: one scorer for every agent and extractor.
+
+- ``validity``: the thesis's measure (chapter 6). Each (rule, state) pair the rule covers is put
+  into the world (battery full: the thesis's state is grid + position) and the rule's action
+  applied once with ``dzenv.world.step_world``: a rescue is valid, an obstacle hit an obstacle
+  violation, an unchanged grid and position a static violation, anything else valid.
+- fidelity and coverage on held-out states (fresh layouts, the agent's own play);
+- the rules as a policy, next to the agent;
+- size and cost.
+
+``RuleValidator.score`` returns all of it as one flat record. See docs/rules.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+import dzenv
+from dzenv.batch import StateBatch
+from dzenv.config import EnvConfig
+from dzenv.keys import unpack_key
+from dzenv.world import step_world
+from extractors.experience import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, rollout
+from extractors.formats import text_lines
+from extractors.ruleset import NO_RULE, RuleSet, state_keys
+
+VALID, OBSTACLE, STATIC = 0, 1, 2
+ORDERS = ("obstacle-first", "thesis")
+FALLBACKS = ("random", "agent")
+RECORD_KEYS = (
+    "valid_pct", "obstacle_pct", "static_pct", "validity_pairs",
+    "fidelity", "fidelity_all", "coverage", "heldout_states",
+    "train_fidelity", "train_coverage",
+    "rules_mean_return", "rules_rescue_rate", "rules_success_rate", "rules_fallback_pct",
+    "agent_mean_return", "agent_rescue_rate", "agent_success_rate",
+    "n_rules", "n_conditions", "text_lines", "extraction_seconds",
+)
+
+
+@njit(cache=True)
+def _classify(keys, actions, n_rows, n_cols, max_battery, thesis, state_first):
+    out = np.empty(keys.size, dtype=np.int8)
+    for i in range(keys.size):
+        grid, row, col, _ = unpack_key(keys[i], n_rows, n_cols, 1)
+        before = grid.copy()
+        r, c, _b, _rew, hit, rescued = step_world(grid, row, col, max_battery, actions[i],
+                                                  max_battery, thesis)
+        changed = r != row or c != col
+        if not changed:
+            for j in range(n_rows):
+                for k in range(n_cols):
+                    if grid[j, k] != before[j, k]:
+                        changed = True
+        if state_first:
+            # The thesis's listing: state change first, then rescue, then obstacle.
+            if not changed:
+                out[i] = STATIC
+            elif rescued or not hit:
+                out[i] = VALID
+            else:
+                out[i] = OBSTACLE
+        elif rescued:
+            out[i] = VALID
+        elif hit:
+            out[i] = OBSTACLE
+        elif not changed:
+            out[i] = STATIC
+        else:
+            out[i] = VALID
+    return out
+
+
+def validity_pairs(ruleset: RuleSet, states: StateBatch | None = None):
+    """``(keys, actions, rule_index)`` of every (rule, state) pair to check.
+
+    Exact-state rules: each of their states. Predicate rules: the distinct grid + position keys
+    of ``states`` where that rule is the first to fire (``RuleSet.predict``'s choice).
+    """
+    keys, actions, owners = [], [], []
+    for i, rule in enumerate(ruleset.rules):
+        if rule.is_exact:
+            keys.append(rule.states)
+            actions.append(np.full(len(rule.states), rule.action, dtype=np.int64))
+            owners.append(np.full(len(rule.states), i, dtype=np.int64))
+    if any(not r.is_exact for r in ruleset.rules):
+        if states is None:
+            raise ValueError("predicate rules need evaluation states: pass states=StateBatch")
+        which = ruleset.which_rule(states)
+        pred = np.array([not r.is_exact for r in ruleset.rules] + [False])[which]
+        # One pair per (rule, grid + position): the battery is not part of the thesis's state.
+        pairs = np.unique(np.stack([which[pred], state_keys(states)[pred]], axis=1), axis=0)
+        rule_actions = np.array([r.action for r in ruleset.rules], dtype=np.int64)
+        owners.append(pairs[:, 0])
+        keys.append(pairs[:, 1])
+        actions.append(rule_actions[pairs[:, 0]])
+    if not keys:
+        empty = np.empty(0, dtype=np.int64)
+        return empty, empty, empty
+    return np.concatenate(keys), np.concatenate(actions), np.concatenate(owners)
+
+
+def classify_pairs(keys, actions, n_rows: int, n_cols: int, max_battery: int, thesis: bool,
+                   order: str = "obstacle-first") -> np.ndarray:
+    """``VALID``/``OBSTACLE``/``STATIC`` per pair, compiled: millions of pairs in seconds."""
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {order!r}")
+    return _classify(np.asarray(keys, dtype=np.int64), np.asarray(actions, dtype=np.int64),
+                     n_rows, n_cols, max_battery, bool(thesis), order == "thesis")
+
+
+def validity_of(ruleset: RuleSet, *, rules: str = "v1", max_battery: int = 20,
+                states: StateBatch | None = None, order: str = "obstacle-first") -> dict:
+    """The thesis's triple for a rule set under rule set ``rules`` ("v1" or "thesis")."""
+    if rules not in ("v1", "thesis"):
+        raise ValueError(f"rules must be one of v1, thesis; got {rules!r}")
+    keys, actions, _ = validity_pairs(ruleset, states)
+    cats = classify_pairs(keys, actions, ruleset.n_rows, ruleset.n_cols, max_battery,
+                          rules == "thesis", order)
+    counts = np.bincount(cats, minlength=3)
+    n = int(counts.sum())
+    pct = (lambda k: 100.0 * counts[k] / n) if n else (lambda k: math.nan)
+    return {"valid_pct": float(pct(VALID)), "obstacle_pct": float(pct(OBSTACLE)),
+            "static_pct": float(pct(STATIC)), "n_pairs": n}
+
+
+def validity(ruleset: RuleSet, env_config: EnvConfig, states: StateBatch | None = None,
+             order: str = "obstacle-first") -> dict:
+    """``valid_pct, obstacle_pct, static_pct, n_pairs`` (percentages NaN when there are no
+    pairs). ``order="thesis"`` classifies as the thesis's listing does (state change first)."""
+    if (ruleset.n_rows, ruleset.n_cols) != (env_config.n_rows, env_config.n_cols):
+        raise ValueError(f"rules are for {ruleset.n_rows}x{ruleset.n_cols} grids, the "
+                         f"environment is {env_config.n_rows}x{env_config.n_cols}")
+    return validity_of(ruleset, rules=env_config.rules, max_battery=env_config.max_battery,
+                       states=states, order=order)
+
+
+def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.ndarray) -> dict:
+    """``fidelity``: agreement with the agent where a rule fires; ``fidelity_all``: the same
+    counting states without a rule as disagreement; ``coverage``: share where a rule fires."""
+    pred = ruleset.predict(states)
+    fires = pred != NO_RULE
+    agree = pred == np.asarray(agent_actions)
+    n = len(states)
+    return {
+        "fidelity": float(agree[fires].mean()) if fires.any() else math.nan,
+        "fidelity_all": float(agree.mean()) if n else math.nan,
+        "coverage": float(fires.mean()) if n else math.nan,
+    }
+
+
+def heldout_seeds(seed: int, n: int) -> list[int]:
+    """Held-out layouts, as ``agents.evaluate``: ``EVAL_SEED_BASE + seed * 100_000 + i``."""
+    return [EVAL_SEED_BASE + int(seed) * TRAIN_SEED_STRIDE + i for i in range(n)]
+
+
+def heldout_states(agent, env_config: EnvConfig, n_episodes: int = 50, seed: int = 0,
+                   epsilon: float = 0.1) -> StateBatch:
+    """States the agent visits on fresh layouts (never used in fitting), greedy with
+    ``epsilon`` exploration for variety; as visited (revisits count), so that fidelity weighs
+    states as the agent's own play does."""
+    ro = rollout(lambda: dzenv.make(env_config), heldout_seeds(seed, n_episodes), agent.predict,
+                 epsilon=epsilon, rng=np.random.default_rng([int(seed), 0xE7A1]))
+    return ro.states
+
+
+class RuleValidator:
+    """Scores a rule set against the agent it explains; ``score`` gives one flat record.
+
+    ``fallback``: what the rule policy does where no rule fires: "random" (default: a uniform
+    random action, so the record measures the rules themselves; coverage and
+    ``rules_fallback_pct`` say how often that happened) or "agent" (the agent's own action:
+    the rules as a patch on the agent).
+    """
+
+    def __init__(self, env_config: EnvConfig, n_heldout_episodes: int = 50,
+                 n_policy_episodes: int = 200, seed: int = 0, fallback: str = "random",
+                 heldout_epsilon: float = 0.1, order: str = "obstacle-first"):
+        if fallback not in FALLBACKS:
+            raise ValueError(f"fallback must be one of {', '.join(FALLBACKS)}; got {fallback!r}")
+        if order not in ORDERS:
+            raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {order!r}")
+        self.env_config = env_config
+        self.n_heldout_episodes = int(n_heldout_episodes)
+        self.n_policy_episodes = int(n_policy_episodes)
+        self.seed = int(seed)
+        self.fallback = fallback
+        self.heldout_epsilon = float(heldout_epsilon)
+        self.order = order
+        self._cache: dict[int, tuple[object, StateBatch, np.ndarray, dict | None]] = {}
+
+    def _agent_data(self, agent, need_eval: bool):
+        """Held-out states, the agent's actions there and its own evaluation, once per agent."""
+        hit = self._cache.get(id(agent))
+        if hit is None or hit[0] is not agent:
+            states = heldout_states(agent, self.env_config, self.n_heldout_episodes, self.seed,
+                                    self.heldout_epsilon)
+            hit = (agent, states, np.asarray(agent.predict(states), dtype=np.int64), None)
+        if need_eval and hit[3] is None:
+            from agents.evaluate import evaluate_agent
+
+            hit = hit[:3] + (evaluate_agent(agent, self.env_config, self.n_policy_episodes,
+                                            self.seed),)
+        self._cache[id(agent)] = hit
+        return hit[1], hit[2], hit[3]
+
+    def rule_policy(self, ruleset: RuleSet, agent, n_episodes: int | None = None) -> dict:
+        """``evaluate_policy`` of the rules, plus the share of decisions no rule made."""
+        from agents.evaluate import evaluate_policy
+
+        counts = [0, 0]
+
+        def policy(states: StateBatch) -> np.ndarray:
+            actions = ruleset.predict(states)
+            counts[0] += int((actions == NO_RULE).sum())
+            counts[1] += len(actions)
+            return actions
+
+        fallback = agent.predict if self.fallback == "agent" else None
+        res = evaluate_policy(policy, self.env_config,
+                              n_episodes=n_episodes or self.n_policy_episodes, seed=self.seed,
+                              fallback=fallback)
+        res = dict(res)
+        res["fallback_pct"] = 100.0 * counts[0] / counts[1] if counts[1] else math.nan
+        return res
+
+    def score(self, ruleset: RuleSet, agent, experience=None,
+              extraction_seconds: float | None = None, *, policy: bool = True) -> dict:
+        """One flat record (``RECORD_KEYS``, str -> float/int). ``policy=False`` skips the
+        episode evaluations (their keys are then NaN), for quick looks."""
+        states, agent_actions, agent_eval = self._agent_data(agent, need_eval=policy)
+        v = validity(ruleset, self.env_config, states=states, order=self.order)
+        fc = fidelity_coverage(ruleset, states, agent_actions)
+        rec = {"valid_pct": v["valid_pct"], "obstacle_pct": v["obstacle_pct"],
+               "static_pct": v["static_pct"], "validity_pairs": v["n_pairs"],
+               **fc, "heldout_states": len(states)}
+        if experience is not None and len(experience.states):
+            tr = fidelity_coverage(ruleset, experience.states, experience.actions)
+            rec["train_fidelity"], rec["train_coverage"] = tr["fidelity"], tr["coverage"]
+        else:
+            rec["train_fidelity"] = rec["train_coverage"] = math.nan
+        nan = math.nan
+        if policy:
+            rp = self.rule_policy(ruleset, agent)
+            rec.update(rules_mean_return=rp["mean_return"], rules_rescue_rate=rp["rescue_rate"],
+                       rules_success_rate=rp["success_rate"],
+                       rules_fallback_pct=rp["fallback_pct"],
+                       agent_mean_return=agent_eval["mean_return"],
+                       agent_rescue_rate=agent_eval["rescue_rate"],
+                       agent_success_rate=agent_eval["success_rate"])
+        else:
+            rec.update(dict.fromkeys(RECORD_KEYS[10:17], nan))
+        rec.update(n_rules=len(ruleset), n_conditions=int(ruleset.n_conditions),
+                   text_lines=int(text_lines(ruleset)),
+                   extraction_seconds=nan if extraction_seconds is None
+                   else float(extraction_seconds))
+        return {k: (rec[k] if isinstance(rec[k], int) else float(rec[k])) for k in RECORD_KEYS}
+
+
+# --- the thesis's chart ---------------------------------------------------------------------
+def _as_triples(records_or_triple) -> list[tuple[float, float, float]]:
+    def one(r):
+        if isinstance(r, dict):
+            return (float(r["valid_pct"]), float(r["obstacle_pct"]), float(r["static_pct"]))
+        v = tuple(float(x) for x in r)
+        if len(v) != 3:
+            raise ValueError("a validity triple is (valid_pct, obstacle_pct, static_pct)")
+        return v
+
+    r = records_or_triple
+    if isinstance(r, dict) or (isinstance(r, Sequence) and len(r) == 3
+                               and all(isinstance(x, (int, float)) for x in r)):
+        return [one(r)]
+    return [one(x) for x in r]
+
+
+def plot_validity(records_or_triple, path: str | Path, labels: Sequence[str] | None = None,
+                  title: str = "Validation Results") -> Path:
+    """The thesis's Figure 6.3: a green "Valid" bar and an "Invalid" bar stacking obstacle hits
+    (red) under no movement (grey); one such pair per record. Written atomically."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    triples = _as_triples(records_or_triple)
+    labels = list(labels) if labels is not None else (
+        [""] if len(triples) == 1 else [str(i) for i in range(len(triples))])
+    if len(labels) != len(triples):
+        raise ValueError(f"{len(labels)} labels for {len(triples)} records")
+    fig = Figure(figsize=(max(4.0, 1.6 * len(triples) + 2), 4))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    x = np.arange(len(triples)) * 2.5
+    valid = [t[0] for t in triples]
+    obst = [t[1] for t in triples]
+    static = [t[2] for t in triples]
+    ax.bar(x, valid, color="green", label="Valid")
+    ax.bar(x + 1, obst, color="red", label="Obstacle Hit")
+    ax.bar(x + 1, static, bottom=obst, color="gray", label="No Movement")
+    ticks = np.concatenate([x, x + 1])
+    names = [f"Valid\n{lab}".strip() for lab in labels] + \
+            [f"Invalid\n{lab}".strip() for lab in labels]
+    ax.set_xticks(ticks, names)
+    ax.set_ylabel("Percentage")
+    ax.set_ylim(0, 100)
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

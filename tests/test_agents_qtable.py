@@ -1,0 +1,144 @@
+"""The compiled Q-learner: agreement with the plain-Python reference, determinism, accessors."""
+
+import sys
+import types
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from agents import make_agent
+from agents.evaluate import evaluate_agent
+from agents.oracle import OracleAgent
+from agents.qtable import QTableAgent
+from agents.qtable_reference import train_reference
+from dzenv.config import EnvConfig
+
+SMALL_MAP = "A . S\n. X .\nS C ."
+
+
+def assert_same_table(agent, q):
+    d = agent.q_table_dict()
+    assert set(d) == set(q)
+    for k, v in q.items():
+        np.testing.assert_allclose(d[k], v, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("rules", ["v1", "thesis"])
+@pytest.mark.parametrize("faithful", [False, True])
+def test_fast_and_reference_agree(rules, faithful):
+    cfg = EnvConfig(rules=rules)
+    agent = QTableAgent(cfg, seed=7, faithful=faithful, epsilon=0.3)
+    curve = agent.learn(300)
+    q, ref_curve = train_reference(cfg, 300, seed=7, faithful=faithful, epsilon=0.3)
+    assert len(q) > 1000
+    assert_same_table(agent, q)
+    pd.testing.assert_frame_equal(curve, ref_curve, check_dtype=False)
+
+
+def test_agree_on_fixed_layout_with_epsilon_decay():
+    cfg = EnvConfig(layout=SMALL_MAP, max_battery=8, max_steps=20)
+    agent = QTableAgent(cfg, seed=1, epsilon=0.9, epsilon_decay=0.99, epsilon_min=0.05)
+    curve = agent.learn(400)
+    q, ref = train_reference(cfg, 400, seed=1, epsilon=0.9, epsilon_decay=0.99,
+                             epsilon_min=0.05)
+    assert_same_table(agent, q)
+    pd.testing.assert_frame_equal(curve, ref, check_dtype=False)
+
+
+def test_same_seed_same_table_and_curve():
+    cfg = EnvConfig()
+    a, b, c = (QTableAgent(cfg, seed=s) for s in (3, 3, 4))
+    ca, cb, cc = a.learn(500), b.learn(500), c.learn(500)
+    pd.testing.assert_frame_equal(ca, cb)
+    np.testing.assert_array_equal(a.table_keys(), b.table_keys())
+    np.testing.assert_array_equal(a.table_q_values(), b.table_q_values())
+    assert not ca.equals(cc)
+
+
+def test_learning_in_parts_continues_the_same_run():
+    cfg = EnvConfig()
+    whole = QTableAgent(cfg, seed=2, epsilon_decay=0.99)
+    parts = QTableAgent(cfg, seed=2, epsilon_decay=0.99)
+    c = whole.learn(300)
+    c2 = pd.concat([parts.learn(100), parts.learn(200)], ignore_index=True)
+    pd.testing.assert_frame_equal(c, c2)
+    assert whole.q_table_dict().keys() == parts.q_table_dict().keys()
+    np.testing.assert_array_equal(whole.table_q_values(), parts.table_q_values())
+
+
+def test_progress_bar_chunks_give_the_same_run(monkeypatch):
+    import agents.qtable as qt
+
+    monkeypatch.setattr(qt, "_CHUNK", 37)
+    cfg = EnvConfig()
+    a, b = QTableAgent(cfg, seed=5), QTableAgent(cfg, seed=5)
+    pd.testing.assert_frame_equal(a.learn(200), b.learn(200, progress=True))
+    np.testing.assert_array_equal(a.table_q_values(), b.table_q_values())
+
+
+def test_keys_hold_the_battery_only_outside_faithful_mode():
+    v1 = QTableAgent(EnvConfig(), seed=0)
+    thesis = QTableAgent(EnvConfig(rules="thesis"), seed=0)
+    assert not v1.faithful and v1.n_battery == 21
+    assert thesis.faithful and thesis.n_battery == 1
+    assert QTableAgent(EnvConfig(rules="thesis"), faithful=False).n_battery == 321
+    for agent in (v1, thesis):
+        agent.learn(50)
+        states = agent.visited_states()
+        assert len(states) == agent.n_states
+        assert (states.batteries == -1).all() == agent.faithful
+        # The table's own states read back their own rows.
+        np.testing.assert_array_equal(agent.action_values(states), agent.table_q_values())
+
+
+def test_set_q_table_and_lookups():
+    agent = QTableAgent(EnvConfig(layout=SMALL_MAP, max_battery=5), seed=0)
+    grid = np.array([[0, 0, 2], [0, 1, 0], [2, 3, 0]], dtype=np.int8)
+    k1, k2 = agent.key_of(grid, 0, 0, 5), agent.key_of(grid, 0, 1, 4)
+    agent.set_q_table([k1, k2], [[1, 2, 3, 4], [0, 0, -1, 0]])
+    assert agent.n_states == 2
+    np.testing.assert_array_equal(agent.q_values_of_keys([k2, k1, k1 + 1]),
+                                  [[0, 0, -1, 0], [1, 2, 3, 4], [0, 0, 0, 0]])
+    assert agent.q_table_dict()[k1].tolist() == [1, 2, 3, 4]
+    assert agent.predict(agent.visited_states()).tolist() == [3, 0]
+    with pytest.raises(ValueError, match="distinct"):
+        agent.set_q_table([k1, k1], np.zeros((2, 4)))
+    with pytest.raises(ValueError, match="keys must lie"):
+        agent.set_q_table([-1], np.zeros((1, 4)))
+    with pytest.raises(ValueError, match="shape"):
+        agent.set_q_table([k1], np.zeros((1, 3)))
+
+
+@pytest.mark.parametrize("params, match", [
+    ({"faithful": "yes"}, "faithful"), ({"top_level": "both"}, "top_level"),
+    ({"alpha": 0}, "alpha"), ({"epsilon": 1.5}, "epsilon"), ({"beta": 1}, "beta"),
+])
+def test_bad_parameters_name_the_value(params, match):
+    with pytest.raises(ValueError, match=match):
+        make_agent("qtable", EnvConfig(), **params)
+
+
+def test_bad_budget_and_seed():
+    with pytest.raises(ValueError, match="budget"):
+        QTableAgent(EnvConfig()).learn(-1)
+    with pytest.raises(ValueError, match="seed"):
+        QTableAgent(EnvConfig(), seed=2_000_000_000).learn(1)
+
+
+def test_top_level_delegates_to_two_level(monkeypatch):
+    calls = []
+    fake = types.ModuleType("agents.two_level")
+    fake.learn_two_level = lambda agent, budget, progress: calls.append((agent, budget)) or "c"
+    monkeypatch.setitem(sys.modules, "agents.two_level", fake)
+    agent = QTableAgent(EnvConfig(), top_level="stochastic")
+    assert agent.learn(12) == "c" and calls == [(agent, 12)]
+
+
+def test_qtable_reaches_the_oracle_return_on_a_small_layout():
+    cfg = EnvConfig(layout=SMALL_MAP, max_battery=10, max_steps=30)
+    best = OracleAgent(cfg).learn(1).iloc[0]
+    agent = QTableAgent(cfg, seed=0)
+    agent.learn(3000)
+    m = evaluate_agent(agent, n_episodes=1)
+    assert m["mean_return"] == best["return"] and m["rescue_rate"] == 1.0

@@ -1,0 +1,191 @@
+"""The study harness end to end on the tiny preset, resume, failure isolation, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+from test_harness_support import plugin, run_cli, timing_free  # noqa: F401
+
+from benchmarks.run import main
+
+AGENTS = ["random", "qtable"]
+EXTRACTORS = ["kmeans", "majority"]  # a real extractor and a plugin
+BASE = ["--preset", "tiny", "--agent", *AGENTS, "--extractor", *EXTRACTORS, "--seeds", "0", "1",
+        "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def study(plugin, tmp_path_factory):  # noqa: F811
+    out = tmp_path_factory.mktemp("study")
+    assert main([*BASE, "--out", str(out)]) == 0
+    return out
+
+
+def _cells(out):
+    return [(a, e, s) for a in AGENTS for e in EXTRACTORS for s in (0, 1)]
+
+
+def test_tiny_study_writes_every_file(study):
+    for agent in AGENTS:
+        for seed in (0, 1):
+            folder = study / f"agents/tiny/{agent}/seed{seed}"
+            assert (folder / "agent/agent.json").is_file()
+            training = json.loads((folder / "training.json").read_text())
+            assert training["training_seconds"] >= 0 and training["budget"] > 0
+    for agent, extractor, seed in _cells(study):
+        cell = study / f"cells/tiny/{agent}/{extractor}/seed{seed}"
+        config = json.loads((cell / "config.json").read_text())
+        assert config["cell"] == {"preset": "tiny", "agent": agent, "extractor": extractor,
+                                  "seed": seed}
+        assert config["settings"]["env"]["size"] == 3
+        assert config["versions"]["numpy"] and "commit" in config["git"]
+        assert config["command"][1:3] == ["-m", "benchmarks.run"]
+        metrics = json.loads((cell / "metrics.json").read_text())
+        assert metrics["status"] == "ok"
+        for key in ("training_seconds", "extraction_seconds", "agent_eval_rescue_rate",
+                    "valid_pct", "n_rules"):
+            assert key in metrics, key
+        curve = pd.read_csv(cell / "curve.csv")
+        assert list(curve.columns[:2]) == ["episode", "return"] and len(curve) > 0
+        assert json.loads((cell / "rules.json").read_text())
+        assert (cell / "rules_readable.txt").read_text().strip()
+        # Thesis text only where every rule is a set of exact states.
+        assert (cell / "rules.txt").is_file() == (extractor == "kmeans")
+        assert (cell / "agent" / "agent.json").is_file()  # the link to the shared agent
+    summary = pd.read_csv(study / "summary.csv")
+    assert len(summary) == 8 and set(summary.status) == {"ok"}
+    comparison = pd.read_csv(study / "comparison.csv")
+    assert len(comparison) == 4
+    assert {"valid_pct", "valid_pct_low", "valid_pct_high", "n_seeds"} <= set(comparison)
+    assert (comparison.valid_pct_low <= comparison.valid_pct + 1e-9).all()
+    assert (comparison.valid_pct <= comparison.valid_pct_high + 1e-9).all()
+    assert "| qtable | kmeans |" in (study / "comparison.md").read_text()
+    report = (study / "report.md").read_text()
+    assert "benchmarks.run" in report and "## Comparison" in report
+    for png in ("learning_curves", "validity", "heatmap_valid", "heatmap_fidelity",
+                "rules_vs_fidelity"):
+        path = study / "plots" / f"{png}.png"
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+        assert f"plots/{png}.png" in report
+    assert not (study / ".staging").exists()
+
+
+def test_same_seed_same_numbers(study, tmp_path):
+    assert main([*BASE, "--out", str(tmp_path)]) == 0
+    for agent, extractor, seed in _cells(study):
+        rel = f"cells/tiny/{agent}/{extractor}/seed{seed}"
+        a = json.loads((study / rel / "metrics.json").read_text())
+        b = json.loads((tmp_path / rel / "metrics.json").read_text())
+        assert timing_free(a) == timing_free(b), rel
+        assert (study / rel / "rules.json").read_text() == (tmp_path / rel / "rules.json"
+                                                           ).read_text()
+
+
+def test_rerun_skips_finished_cells(study):
+    before = {p: p.stat().st_mtime_ns for p in study.glob("cells/**/metrics.json")}
+    trained = {p: p.stat().st_mtime_ns for p in study.glob("agents/**/training.json")}
+    assert main([*BASE, "--out", str(study)]) == 0
+    assert {p: p.stat().st_mtime_ns for p in study.glob("cells/**/metrics.json")} == before
+    assert {p: p.stat().st_mtime_ns for p in study.glob("agents/**/training.json")} == trained
+
+
+def test_other_settings_in_same_folder_refused(study, capsys):
+    assert main([*BASE, "--out", str(study), "--set", "agents.qtable.budget=7"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "agent" in err and "budget" in err
+
+
+def test_failing_extractor_is_isolated_and_retried(plugin, tmp_path, capsys):  # noqa: F811
+    args = ["--preset", "tiny", "--agent", "random", "--extractor", "lookup", "failing",
+            "--quiet", "--out", str(tmp_path)]
+    assert main(args) == 1  # some cells failed
+    bad = tmp_path / "cells/tiny/random/failing/seed0"
+    good = tmp_path / "cells/tiny/random/lookup/seed0"
+    record = json.loads((bad / "failed.json").read_text())
+    assert record["status"] == "failed" and "deliberate failure" in record["error"]
+    assert "RuntimeError" in (bad / "traceback.txt").read_text()
+    assert not (bad / "metrics.json").exists()
+    assert json.loads((good / "metrics.json").read_text())["status"] == "ok"
+    summary = pd.read_csv(tmp_path / "summary.csv").set_index("extractor")
+    assert summary.loc["failing", "status"] == "failed"
+    assert "deliberate" in summary.loc["failing", "error"]
+    assert "## Failed cells" in (tmp_path / "report.md").read_text()
+    good_mtime = (good / "metrics.json").stat().st_mtime_ns
+    first_failure = (bad / "failed.json").stat().st_mtime_ns
+    assert main(args) == 1
+    assert (good / "metrics.json").stat().st_mtime_ns == good_mtime
+    assert (bad / "failed.json").stat().st_mtime_ns != first_failure  # retried
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--agent", "nosuch"], ["nosuch", "allowed", "random"]),
+    (["--extractor", "nosuch"], ["nosuch", "allowed", "lookup"]),
+    (["--preset", "nosuch"], ["nosuch", "tiny", "thesis"]),
+    (["--set", "agents.random.nosuch=1"], ["nosuch", "allowed"]),
+    (["--set", "agents.qtable.alpha=fast"], ["alpha", "float"]),
+    (["--set", "env.size=3.5"], ["env.size", "int"]),
+    (["--set", "env.rules=v9"], ["rules", "thesis"]),
+    (["--set", "nosection.x=1"], ["nosection", "allowed", "env"]),
+    (["--set", "env.size"], ["KEY=VALUE"]),
+    (["--set", "eval.nosuch=3"], ["nosuch", "n_episodes"]),
+    (["--n-seeds", "0"], ["--n-seeds"]),
+])
+def test_bad_input_exits_2_with_one_line(plugin, tmp_path, capsys, args, words):  # noqa: F811
+    code = main(["--agent", "random", "--extractor", "lookup", "--quiet",
+                 "--out", str(tmp_path / "o"), *args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1, err
+    for word in words:
+        assert word in err, (word, err)
+    assert not (tmp_path / "o").exists()  # nothing written before the input is checked
+
+
+def test_unwritable_output_folder(plugin, tmp_path, capsys):  # noqa: F811
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    code = main(["--agent", "random", "--extractor", "lookup", "--quiet",
+                 "--out", str(blocker / "sub")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "cannot write" in err
+
+
+def test_ray_missing_says_how_to_install(plugin, tmp_path, capsys, monkeypatch):  # noqa: F811
+    monkeypatch.setitem(__import__("sys").modules, "ray", None)  # import ray -> ImportError
+    code = main(["--agent", "random", "--extractor", "lookup", "--executor", "ray",
+                 "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "pip install" in err and len(err.splitlines()) == 1
+
+
+def test_cli_subprocess_bad_input_has_no_traceback(plugin, tmp_path):  # noqa: F811
+    result = run_cli(["--agent", "nosuch", "--out", str(tmp_path)], plugin)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines() == [result.stderr.strip()]
+
+
+def test_list_and_help(plugin, capsys):  # noqa: F811
+    assert main(["--list"]) == 0
+    text = capsys.readouterr().out
+    for word in ("random", "qtable", "lookup", "dzfake_plugin", "tiny", "small", "thesis"):
+        assert word in text
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    for word in ("--preset", "--set", "--jobs", "--executor", "--ray-address", "examples:"):
+        assert word in text
+
+
+def test_every_preset_resolves_for_every_agent(plugin):  # noqa: F811
+    from agents import available_agents
+    from benchmarks.config import load_presets, resolve
+
+    for name in load_presets():
+        config = resolve(name, [], available_agents(), ["lookup"])
+        assert all(a["budget"] >= 1 for a in config.agents.values())
+    thesis = resolve("thesis", ["env.rules=thesis"], ["qtable"], ["lookup"])
+    assert thesis.env["rules"] == "thesis" and thesis.agents["qtable"]["budget"] == 1_000_500

@@ -1,0 +1,114 @@
+"""Shared helpers for the harness tests: a real entry-point plugin with stand-in extractors.
+
+The plugin is installed the way a third party would install one (a module plus a
+``*.dist-info/entry_points.txt`` on the path), so it reaches subprocesses, spawned workers
+and Ray workers through ``PYTHONPATH`` without monkeypatching the registry.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PLUGIN_MODULE = '''
+import time
+
+import numpy as np
+
+from extractors.base import Extractor
+from extractors.ruleset import Rule, RuleSet
+
+
+class LookupExtractor(Extractor):
+    """One exact-state rule per action: the agent's greedy choice, state by state."""
+
+    name = "lookup"
+    defaults = {"delay": 0.0}
+
+    def fit(self, experience):
+        time.sleep(self.delay)
+        keys, actions = experience.keys, np.asarray(experience.actions)
+        rules = [Rule(action=a, states=keys[actions == a], support=int((actions == a).sum()))
+                 for a in range(4) if (actions == a).any()]
+        cfg = experience.env_config
+        self.rules_ = RuleSet(rules, cfg.n_rows, cfg.n_cols, cfg.max_battery,
+                              meta={"extractor": self.name})
+        return self
+
+
+class FailingExtractor(Extractor):
+    name = "failing"
+    defaults = {}
+
+    def fit(self, experience):
+        raise RuntimeError("deliberate failure from the test plugin")
+'''
+
+ENTRY_POINTS = """[dzrules.extractors]
+lookup = dzfake_plugin:LookupExtractor
+failing = dzfake_plugin:FailingExtractor
+"""
+
+
+def install_plugin(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "dzfake_plugin.py").write_text(PLUGIN_MODULE)
+    info = folder / "dzfake_plugin-0.1.dist-info"
+    info.mkdir(exist_ok=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: dzfake-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(ENTRY_POINTS)
+    return folder
+
+
+def plugin_env(folder: Path) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(folder), env.get("PYTHONPATH")) if p)
+    return env
+
+
+def run_cli(args: list[str], folder: Path, cwd: Path | None = None, timeout: float = 120):
+    return subprocess.run([sys.executable, "-m", "benchmarks.run", *args],
+                          env=plugin_env(folder), cwd=cwd or Path(__file__).parent.parent,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+MAJORITY = '''
+
+class MajorityExtractor(Extractor):
+    """A single unconditional rule (an empty conjunction): the agent's most common action."""
+
+    name = "majority"
+    defaults = {}
+
+    def fit(self, experience):
+        action = int(np.bincount(np.asarray(experience.actions), minlength=4).argmax())
+        cfg = experience.env_config
+        self.rules_ = RuleSet([Rule(action=action, predicates=())], cfg.n_rows, cfg.n_cols,
+                              cfg.max_battery, meta={"extractor": self.name})
+        return self
+'''
+PLUGIN_MODULE += MAJORITY
+ENTRY_POINTS += "majority = dzfake_plugin:MajorityExtractor\n"
+
+
+@pytest.fixture(scope="session")
+def plugin(tmp_path_factory):
+    """The stand-in extractors (lookup, majority, failing), on sys.path and PYTHONPATH."""
+    folder = install_plugin(tmp_path_factory.mktemp("plugin"))
+    old_path, old_env = list(sys.path), os.environ.get("PYTHONPATH")
+    sys.path.insert(0, str(folder))
+    os.environ["PYTHONPATH"] = plugin_env(folder)["PYTHONPATH"]
+    yield folder
+    sys.path[:] = old_path
+    if old_env is None:
+        os.environ.pop("PYTHONPATH", None)
+    else:
+        os.environ["PYTHONPATH"] = old_env
+
+
+def timing_free(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if not k.endswith("_seconds")}
