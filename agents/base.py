@@ -86,10 +86,10 @@ class Agent(ABC):
         tmp.write_text(json.dumps(meta, indent=2))
         tmp.replace(folder / "agent.json")
 
-    def _save_state(self, folder: Path) -> None:
+    def _save_state(self, folder: Path) -> None:  # noqa: B027 (optional hook, no-op default)
         """Write learnt state (npz, safetensors-like weights); subclasses override."""
 
-    def _load_state(self, folder: Path) -> None:
+    def _load_state(self, folder: Path) -> None:  # noqa: B027 (optional hook, no-op default)
         """Read what ``_save_state`` wrote, raising ``AgentFileError`` on anything odd."""
 
 

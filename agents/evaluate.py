@@ -1,8 +1,8 @@
 """Evaluation on held-out layouts: seeds that training never uses.
 
 Held-out episode ``i`` of evaluation seed ``s`` is ``reset(seed=EVAL_SEED_BASE + s*100_000 + i)``.
-All episodes run in lockstep so that the policy is asked once per step for a whole batch of
-states (a network or a rule set is far cheaper batched than called state by state).
+Episodes run in lockstep, in blocks of 64, so that the policy is asked once per step for a
+batch of states (a network or a rule set is far cheaper batched than called state by state).
 
 Per episode: return; rescue rate = survivors rescued / survivors at the start; success = all
 rescued; battery death = the battery ran out with survivors left; length = steps. Each mean
@@ -21,6 +21,7 @@ from dzenv.env import DisasterZoneEnv
 
 EVAL_SEED_BASE = 1_000_000_000
 _SEEDS_PER_EVAL = 100_000
+_BLOCK = 64
 
 Policy = Callable[[StateBatch], np.ndarray]
 
@@ -46,29 +47,15 @@ def _check_actions(actions, n: int, who: str) -> np.ndarray:
     return actions.astype(np.int64)
 
 
-def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 1000,
-                    seed: int = 0, fallback: Policy | None = None) -> dict:
-    """Play ``n_episodes`` held-out episodes with ``policy(StateBatch) -> int64[N]``.
-
-    An action of -1 means "no action": ``fallback(StateBatch)`` chooses instead (default:
-    uniform random). Returns the float metrics listed in ``docs/CONTRACTS.md``.
-    """
-    if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) \
-            or n_episodes < 1:
-        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or \
-            not 0 <= seed < (2**62 - EVAL_SEED_BASE) // _SEEDS_PER_EVAL:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if n_episodes > _SEEDS_PER_EVAL:
-        raise ValueError(f"n_episodes must be at most {_SEEDS_PER_EVAL}, got {n_episodes}")
-    fallback = fallback or random_fallback(int(seed))
-    envs = [DisasterZoneEnv(**env_config.kwargs()) for _ in range(n_episodes)]
-    start = np.empty(n_episodes)
-    for i, env in enumerate(envs):
-        start[i] = env.reset(seed=eval_seed(int(seed), i))[1]["survivors_left"]
-    returns = np.zeros(n_episodes)
-    final = [None] * n_episodes
-    active = np.arange(n_episodes)
+def _play_block(policy, fallback, env_config, seeds):
+    """Play one episode per seed in lockstep; returns (final infos, returns, start survivors)."""
+    envs = [DisasterZoneEnv(**env_config.kwargs()) for _ in seeds]
+    start = np.array([env.reset(seed=s)[1]["survivors_left"] for env, s in zip(envs, seeds,
+                                                                              strict=True)],
+                     dtype=float)
+    returns = np.zeros(len(seeds))
+    final = [None] * len(seeds)
+    active = np.arange(len(seeds))
     while active.size:
         states = [envs[i].get_state() for i in active]
         batch = StateBatch(np.array([s.grid for s in states]),
@@ -91,6 +78,34 @@ def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 100
             else:
                 still.append(i)
         active = np.array(still, dtype=np.int64)
+    return final, returns, start
+
+
+def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 1000,
+                    seed: int = 0, fallback: Policy | None = None) -> dict:
+    """Play ``n_episodes`` held-out episodes with ``policy(StateBatch) -> int64[N]``.
+
+    An action of -1 means "no action": ``fallback(StateBatch)`` chooses instead (default:
+    uniform random). Returns the float metrics listed in ``docs/CONTRACTS.md``.
+    """
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) \
+            or n_episodes < 1:
+        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or \
+            not 0 <= seed < (2**62 - EVAL_SEED_BASE) // _SEEDS_PER_EVAL:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if n_episodes > _SEEDS_PER_EVAL:
+        raise ValueError(f"n_episodes must be at most {_SEEDS_PER_EVAL}, got {n_episodes}")
+    fallback = fallback or random_fallback(int(seed))
+    final, returns, start = [], [], []
+    # Blocks bound the memory of planners that cache a solution per layout (the oracle).
+    for lo in range(0, n_episodes, _BLOCK):
+        ids = range(lo, min(n_episodes, lo + _BLOCK))
+        f, r, s = _play_block(policy, fallback, env_config, [eval_seed(int(seed), i) for i in ids])
+        final += f
+        returns.append(r)
+        start.append(s)
+    returns, start = np.concatenate(returns), np.concatenate(start)
     left = np.array([f["survivors_left"] for f in final], dtype=float)
     rescue = (start - left) / start
     success = (left == 0).astype(float)

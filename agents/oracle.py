@@ -37,7 +37,7 @@ from dzenv.world import (
     step_world,
 )
 
-_CACHE_BYTES = 512 * 2**20
+_CACHE_BYTES = 1024 * 2**20
 
 
 def big_constant(max_steps: int, max_battery: int, battery_cap: int) -> float:

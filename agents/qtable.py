@@ -216,7 +216,7 @@ class QTableAgent(Agent):
     def _load_state(self, folder: Path) -> None:
         path = folder / TABLE_FILE
         try:
-            with np.load(path, allow_pickle=False) as npz:
+            with open(path, "rb") as f, np.load(f, allow_pickle=False) as npz:
                 names = set(npz.files)
                 if names != {"keys", "values", "shape"}:
                     raise AgentFileError(f"{path}: not a dzrules Q-table (arrays "

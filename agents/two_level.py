@@ -200,3 +200,35 @@ def _q_update(q, key, key2, action, reward, terminated, alpha, gamma, faithful) 
     if row is None:
         row = q[key] = [0.0, 0.0, 0.0, 0.0]
     row[action] += alpha * (reward + gamma * boot - row[action])
+
+
+RULES_FILE = "rer_rules.json"
+
+
+def save_top_level(agent, folder) -> None:
+    """Write ``agent.rer_rules_`` (if any) beside the Q-table, atomically; for
+    ``QTableAgent._save_state``. The store's hidden statistics are not kept: a loaded agent's
+    next ``learn`` starts RER afresh (its rules stay readable for the ``rer`` extractor)."""
+    from pathlib import Path
+
+    from extractors.formats import atomic_write, to_json
+
+    rules = getattr(agent, "rer_rules_", None)
+    if rules is not None:
+        atomic_write(Path(folder) / RULES_FILE, [to_json(rules)])
+
+
+def load_top_level(agent, folder) -> None:
+    """Read what ``save_top_level`` wrote into ``agent.rer_rules_``; for ``_load_state``."""
+    from pathlib import Path
+
+    from agents.base import AgentFileError
+    from extractors.formats import RuleFormatError, read_json
+
+    path = Path(folder) / RULES_FILE
+    if not path.is_file():
+        return
+    try:
+        agent.rer_rules_ = read_json(path)
+    except (RuleFormatError, UnicodeDecodeError) as exc:
+        raise AgentFileError(f"{path}: damaged rule file ({exc})") from exc

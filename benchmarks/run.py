@@ -127,8 +127,8 @@ def run(args, command: list[str]) -> int:
         raise HarnessError(f"seeds must be non-negative, got {seeds}")
     try:  # everything here is checking input: any ValueError names a bad value
         agents = expand(args.agent, available_agents())
-        extractors = expand(args.extractor, _loadable_extractors(available_extractors(),
-                                                                 args.quiet))
+        extractors = (_loadable_extractors(available_extractors(), args.quiet)
+                      if "all" in args.extractor else expand(args.extractor, []))
         config = resolve(args.preset, args.overrides, agents, extractors)
         executor = make_executor(args.executor, args.jobs, args.ray_address, quiet=args.quiet)
     except ValueError as exc:

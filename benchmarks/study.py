@@ -150,7 +150,8 @@ def group_specs(config: StudyConfig, seeds: list[int], out: Path, meta: dict,
                             "extractor": {"name": extractor, "params": params}}
                 cell_hash = digest(settings)
                 folder = cell.folder(out)
-                _check_match(folder / "config.json", "config_hash", cell_hash, settings)
+                if is_finished(folder):  # a failed record is simply redone
+                    _check_match(folder / "config.json", "config_hash", cell_hash, settings)
                 if not is_finished(folder):
                     todo[extractor] = {"params": params, "settings": settings,
                                        "config_hash": cell_hash}

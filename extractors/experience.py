@@ -16,15 +16,11 @@ import pandas as pd
 
 import dzenv
 from agents.base import Agent
+from agents.evaluate import EVAL_SEED_BASE
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from extractors.base import Experience, Transitions
 from extractors.ruleset import state_keys
-
-try:
-    from agents.evaluate import EVAL_SEED_BASE
-except ImportError:  # agents/evaluate.py not written yet; the value is fixed in CONTRACTS.md
-    EVAL_SEED_BASE = 1_000_000_000
 
 TRAIN_SEED_STRIDE = 100_000  # training layouts of run ``seed``: seed * stride + i
 Policy = Callable[[StateBatch], np.ndarray]
@@ -99,8 +95,9 @@ def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy
     finally:
         for env in envs:
             env.close()
-    return Rollout(StateBatch.from_observations(obs_before), StateBatch.from_observations(obs_after),
-                   np.array(acts, dtype=np.int64), np.array(rews), np.array(terms, dtype=bool),
+    return Rollout(StateBatch.from_observations(obs_before),
+                   StateBatch.from_observations(obs_after), np.array(acts, dtype=np.int64),
+                   np.array(rews), np.array(terms, dtype=bool),
                    np.array(eps, dtype=np.int64), returns, rescued, survivors)
 
 

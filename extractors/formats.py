@@ -353,8 +353,11 @@ def rule_text(rule: Rule) -> str:
         cond = f"state is one of {n} listed state{'s' if n != 1 else ''}"
     else:
         cond = " AND ".join(_predicate_text(p) for p in rule.predicates) or "TRUE"
+    # RER's rules carry their match statistics and information gain (extractors.rer).
+    rer = (f", PM {rule.stats['PM']:.1f}, NM {rule.stats['NM']:.1f}, IG {rule.stats['IG']:.2f}"
+           if {"PM", "NM", "IG"} <= rule.stats.keys() else "")
     return (f"IF {cond} THEN {ACTION_NAMES[rule.action]} "
-            f"(support {int(rule.support)}, confidence {rule.confidence:.2f})")
+            f"(support {int(rule.support)}, confidence {rule.confidence:.2f}{rer})")
 
 
 def to_readable(ruleset: RuleSet) -> str:

@@ -11,7 +11,6 @@ that its rules fire on states never seen in training.
 
 from __future__ import annotations
 
-import time
 import warnings
 
 import numpy as np
@@ -71,17 +70,18 @@ class KMeansExtractor(Extractor):
     ``duplicates``: "mean" (default: states that differ only in battery, the same grid and
     position, are one point with their mean Q-vector) or "none" (one point per table state;
     rules may then list the same grid + position; the first listed rule wins);
-    ``minibatch_threshold`` (points above which MiniBatchKMeans on float32 is used),
-    ``batch_size``; ``generalise`` (predicate rules) with ``min_share``.
+    ``minibatch_threshold`` (points above which MiniBatchKMeans on float32 is used, fitted
+    on a seeded sample of ``fit_sample`` points, then every point labelled), ``batch_size``;
+    ``generalise`` (predicate rules) with ``min_share``.
     """
 
     name = "kmeans"
     defaults = {"n_clusters": 20, "n_init": 10, "random_state": 0, "normalise": "minmax",
-                "duplicates": "mean", "minibatch_threshold": 200_000, "batch_size": 8192,
+                "duplicates": "mean", "minibatch_threshold": 200_000, "fit_sample": 200_000,
+                "batch_size": 8192,
                 "generalise": False, "min_share": 0.9}
 
     def fit(self, experience: Experience) -> KMeansExtractor:
-        start = time.perf_counter()
         if self.duplicates not in DUPLICATES:
             raise ValueError(f"duplicates must be one of {', '.join(DUPLICATES)}; "
                              f"got {self.duplicates!r}")
@@ -131,8 +131,7 @@ class KMeansExtractor(Extractor):
         cfg = experience.env_config
         self.rules_ = RuleSet(rules, cfg.n_rows, cfg.n_cols, cfg.max_battery, meta={
             "extractor": self.name, "params": self.get_params(), "algorithm": algorithm,
-            "inertia": float(inertia), "n_points": int(len(x)),
-            "fit_seconds": time.perf_counter() - start})
+            "inertia": float(inertia), "n_points": int(len(x))})
         return self
 
     def _cluster(self, x: np.ndarray):
@@ -142,11 +141,24 @@ class KMeansExtractor(Extractor):
             # clusters simply yield no rule.
             warnings.simplefilter("ignore", ConvergenceWarning)
             if len(x) > int(self.minibatch_threshold):
+                # scikit-learn 1.9's MiniBatchKMeans draws every batch with
+                # ``RandomState.choice(n, p=weights)``, O(n) per step: on millions of points
+                # that sampling alone takes longer than the budget. The centres are fitted on a
+                # seeded sample instead, and every point then goes to its nearest centre.
+                x32 = x.astype(np.float32)
+                n_fit = min(len(x), int(self.fit_sample))
+                rng = np.random.default_rng(self.random_state)
+                sample = np.sort(rng.choice(len(x), n_fit, replace=False))
                 est = MiniBatchKMeans(n_clusters=k, n_init=int(self.n_init),
                                       random_state=self.random_state,
-                                      batch_size=int(self.batch_size), compute_labels=True)
-                est.fit(x.astype(np.float32))
-                return est.labels_.astype(np.int64), "MiniBatchKMeans", est.inertia_
+                                      batch_size=int(self.batch_size), compute_labels=False)
+                est.fit(x32[sample])
+                step = 1_000_000
+                labels = np.concatenate([est.predict(x32[i:i + step])
+                                         for i in range(0, len(x32), step)])
+                centres = est.cluster_centers_.astype(np.float64)
+                inertia = float(((x - centres[labels]) ** 2).sum())
+                return labels.astype(np.int64), "MiniBatchKMeans", inertia
             est = KMeans(n_clusters=k, n_init=int(self.n_init), random_state=self.random_state)
             est.fit(x)
             return est.labels_.astype(np.int64), "KMeans", est.inertia_

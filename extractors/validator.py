@@ -21,11 +21,12 @@ import numpy as np
 from numba import njit
 
 import dzenv
+from agents.evaluate import eval_seed, evaluate_agent, evaluate_policy
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.keys import unpack_key
 from dzenv.world import step_world
-from extractors.experience import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, rollout
+from extractors.experience import rollout
 from extractors.formats import text_lines
 from extractors.ruleset import NO_RULE, RuleSet, state_keys
 
@@ -155,7 +156,7 @@ def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.nd
 
 def heldout_seeds(seed: int, n: int) -> list[int]:
     """Held-out layouts, as ``agents.evaluate``: ``EVAL_SEED_BASE + seed * 100_000 + i``."""
-    return [EVAL_SEED_BASE + int(seed) * TRAIN_SEED_STRIDE + i for i in range(n)]
+    return [eval_seed(int(seed), i) for i in range(n)]
 
 
 def heldout_states(agent, env_config: EnvConfig, n_episodes: int = 50, seed: int = 0,
@@ -201,8 +202,6 @@ class RuleValidator:
                                     self.heldout_epsilon)
             hit = (agent, states, np.asarray(agent.predict(states), dtype=np.int64), None)
         if need_eval and hit[3] is None:
-            from agents.evaluate import evaluate_agent
-
             hit = hit[:3] + (evaluate_agent(agent, self.env_config, self.n_policy_episodes,
                                             self.seed),)
         self._cache[id(agent)] = hit
@@ -210,8 +209,6 @@ class RuleValidator:
 
     def rule_policy(self, ruleset: RuleSet, agent, n_episodes: int | None = None) -> dict:
         """``evaluate_policy`` of the rules, plus the share of decisions no rule made."""
-        from agents.evaluate import evaluate_policy
-
         counts = [0, 0]
 
         def policy(states: StateBatch) -> np.ndarray:

@@ -79,8 +79,9 @@ def test_same_seed_same_numbers(study, tmp_path):
         a = json.loads((study / rel / "metrics.json").read_text())
         b = json.loads((tmp_path / rel / "metrics.json").read_text())
         assert timing_free(a) == timing_free(b), rel
-        assert (study / rel / "rules.json").read_text() == (tmp_path / rel / "rules.json"
-                                                           ).read_text()
+        rules_a, rules_b = (json.loads((root / rel / "rules.json").read_text())
+                            for root in (study, tmp_path))
+        assert timing_free(rules_a) == timing_free(rules_b), rel
 
 
 def test_rerun_skips_finished_cells(study):
@@ -189,3 +190,19 @@ def test_every_preset_resolves_for_every_agent(plugin):  # noqa: F811
         assert all(a["budget"] >= 1 for a in config.agents.values())
     thesis = resolve("thesis", ["env.rules=thesis"], ["qtable"], ["lookup"])
     assert thesis.env["rules"] == "thesis" and thesis.agents["qtable"]["budget"] == 1_000_500
+
+
+def test_thesis_figures_sit_next_to_ours(tmp_path):
+    from benchmarks.report import THESIS, thesis_rows
+
+    summary = pd.DataFrame([{"preset": "thesis", "agent": "qtable", "extractor": "kmeans",
+                             "seed": s, "status": "ok", "valid_pct": v, "obstacle_pct": 10.0,
+                             "static_pct": 90.0 - v, "training_seconds": 120.0,
+                             "extraction_seconds": 60.0, "text_lines": 1000}
+                            for s, v in ((0, 30.0), (1, 34.0))])
+    config = {"preset": "thesis", "env": {"rules": "thesis"}}
+    rows = {r[0]: r[1:] for r in thesis_rows(summary, config, tmp_path)}
+    assert rows["valid rules (%)"] == [f"{THESIS['valid_pct']:.2f}", "32"]
+    assert rows["training (minutes)"] == ["18", "2"]
+    assert rows["lines of rules"] == ["30,000,000", "1,000"]
+    assert thesis_rows(summary, {"preset": "thesis", "env": {"rules": "v1"}}, tmp_path) is None

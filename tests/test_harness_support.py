@@ -110,5 +110,10 @@ def plugin(tmp_path_factory):
         os.environ["PYTHONPATH"] = old_env
 
 
-def timing_free(metrics: dict) -> dict:
-    return {k: v for k, v in metrics.items() if not k.endswith("_seconds")}
+def timing_free(record):
+    """A record without its wall-clock timings (``*_seconds``), at any depth."""
+    if isinstance(record, dict):
+        return {k: timing_free(v) for k, v in record.items() if not k.endswith("_seconds")}
+    if isinstance(record, list):
+        return [timing_free(v) for v in record]
+    return record

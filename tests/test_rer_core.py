@@ -10,7 +10,6 @@ from extractors.rer_core import (
     FREE,
     HIDDEN,
     N_FEATURES,
-    N_VALUES,
     RERParams,
     RuleStore,
     encode,

@@ -1,0 +1,183 @@
+"""Decision-tree rules: CART on the agent's greedy actions over the symbolic features.
+
+Each feature is one-hot encoded (a column per value), so every split reads ``feature = value``
+or its negation and a root-to-leaf path becomes predicates ``feature in {values}``; ordinal codes
+would split ``survivor <= 2.5``, grouping directions by their arbitrary numbering. One rule per
+leaf; the leaves partition the feature space, so the rules never overlap and always cover.
+
+Identical feature rows are fitted once with their count as ``sample_weight`` (an exact
+equivalent for CART), so millions of Q-table states cost what a few thousand rows cost.
+
+``viper=True``: VIPER's Q-DAgger (Bastani et al. 2018), see docs/rules.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.tree import DecisionTreeClassifier
+
+from dzenv.batch import StateBatch
+from dzenv.features import FEATURES
+from extractors.base import Experience, Extractor
+from extractors.experience import rollout, training_seeds
+from extractors.ruleset import Predicate, Rule, RuleSet
+
+_SIZES = np.array([len(f.values) for f in FEATURES], dtype=np.int64)
+_OFFSETS = np.concatenate([[0], np.cumsum(_SIZES)[:-1]])
+_RADIX = np.concatenate([[1], np.cumprod(_SIZES)[:-1]])
+N_COLUMNS = int(_SIZES.sum())
+COLUMNS = tuple((j, v) for j, f in enumerate(FEATURES) for v in range(len(f.values)))
+VIPER_OFFSET = 10_000       # VIPER's rollout layouts sit after collect_experience's
+VIPER_EVAL_OFFSET = 90_000  # and the layouts that pick the best iteration after those
+
+
+def one_hot(features: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(features), N_COLUMNS), dtype=np.float32)
+    rows = np.arange(len(features))[:, None]
+    out[rows, _OFFSETS[None, :] + features] = 1.0
+    return out
+
+
+def feature_codes(features: np.ndarray) -> np.ndarray:
+    """One integer per feature row (mixed radix), to group identical rows."""
+    return (np.asarray(features, dtype=np.int64) * _RADIX).sum(axis=1)
+
+
+def decode_codes(codes: np.ndarray) -> np.ndarray:
+    return (np.asarray(codes, dtype=np.int64)[:, None] // _RADIX) % _SIZES
+
+
+def _aggregate(codes: np.ndarray, labels: np.ndarray, weights: np.ndarray):
+    """Unique (feature row, label) pairs with summed weights and counts."""
+    pairs, inv = np.unique(np.stack([codes, labels], axis=1), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    return (pairs[:, 0], pairs[:, 1], np.bincount(inv, weights=weights),
+            np.bincount(inv).astype(np.float64))
+
+
+def leaf_predicates(tree: DecisionTreeClassifier) -> dict[int, tuple[Predicate, ...]]:
+    """Root-to-leaf paths as predicates, by leaf node id."""
+    t = tree.tree_
+    out: dict[int, tuple[Predicate, ...]] = {}
+    stack = [(0, tuple(frozenset(range(s)) for s in _SIZES))]
+    while stack:
+        node, allowed = stack.pop()
+        if t.children_left[node] < 0:
+            preds = tuple(Predicate(f.name, tuple(f.values[v] for v in sorted(allowed[j])))
+                          for j, f in enumerate(FEATURES) if len(allowed[j]) < _SIZES[j])
+            out[node] = preds
+            continue
+        j, v = COLUMNS[t.feature[node]]
+        # threshold 0.5 on a 0/1 column: left is "feature != value", right "feature = value".
+        left = allowed[:j] + (allowed[j] - {v},) + allowed[j + 1:]
+        right = allowed[:j] + (frozenset({v}),) + allowed[j + 1:]
+        stack.append((t.children_right[node], right))
+        stack.append((t.children_left[node], left))
+    return out
+
+
+class TreeExtractor(Extractor):
+    """Parameters: ``max_depth`` (None), ``max_leaf_nodes`` (32), ``ccp_alpha`` (0.0),
+    ``min_weight_fraction_leaf`` (0.0), ``random_state`` (0); ``viper`` (False) with
+    ``viper_iterations`` (5), ``viper_episodes`` (20 rollouts per iteration) and
+    ``viper_eval_episodes`` (10 training layouts to pick the best iteration)."""
+
+    name = "tree"
+    defaults = {"max_depth": None, "max_leaf_nodes": 32, "ccp_alpha": 0.0,
+                "min_weight_fraction_leaf": 0.0, "random_state": 0, "viper": False,
+                "viper_iterations": 5, "viper_episodes": 20, "viper_eval_episodes": 10}
+
+    def _tree(self) -> DecisionTreeClassifier:
+        return DecisionTreeClassifier(
+            max_depth=self.max_depth, max_leaf_nodes=self.max_leaf_nodes,
+            ccp_alpha=float(self.ccp_alpha),
+            min_weight_fraction_leaf=float(self.min_weight_fraction_leaf),
+            random_state=self.random_state)
+
+    def _fit_tree(self, codes, labels, weights):
+        u_codes, u_labels, w, _ = _aggregate(codes, labels, weights)
+        tree = self._tree()
+        tree.fit(one_hot(decode_codes(u_codes)), u_labels, sample_weight=w)
+        return tree
+
+    def fit(self, experience: Experience) -> TreeExtractor:
+        if len(experience.states) == 0:
+            raise ValueError("the experience holds no states to fit a tree on")
+        codes = feature_codes(experience.symbolic)
+        labels = np.asarray(experience.actions, dtype=np.int64)
+        history = []
+        if self.viper:
+            tree, codes, labels, history = self._viper(experience)
+        else:
+            tree = self._fit_tree(codes, labels, np.ones(len(codes)))
+        self.tree_ = tree
+        rules = self._rules(tree, codes, labels)
+        cfg = experience.env_config
+        self.rules_ = RuleSet(rules, cfg.n_rows, cfg.n_cols, cfg.max_battery, meta={
+            "extractor": self.name, "params": self.get_params(),
+            "n_leaves": int(tree.get_n_leaves()), "depth": int(tree.get_depth()),
+            "viper": history})
+        return self
+
+    def _rules(self, tree, codes, labels) -> list[Rule]:
+        """One rule per leaf: support = training states reaching it, confidence = the share of
+        them whose label is the leaf's action (its purity, by state counts)."""
+        u_codes, u_labels, _, counts = _aggregate(codes, labels, np.ones(len(codes)))
+        leaves = tree.apply(one_hot(decode_codes(u_codes)))
+        paths = leaf_predicates(tree)
+        rules = []
+        for leaf, preds in paths.items():
+            action = int(tree.classes_[int(np.argmax(tree.tree_.value[leaf, 0]))])
+            here = leaves == leaf
+            support = int(counts[here].sum())
+            agree = float(counts[here & (u_labels == action)].sum())
+            rules.append(Rule(action=action, predicates=preds, support=support,
+                              confidence=agree / support if support else 0.0,
+                              stats={"leaf": int(leaf)}))
+        rules.sort(key=lambda r: (-r.support, r.stats["leaf"]))
+        return rules
+
+    # --- VIPER -------------------------------------------------------------------------------
+    def _student_policy(self, tree, max_battery):
+        def policy(states: StateBatch) -> np.ndarray:
+            return tree.predict(one_hot(states.symbolic(max_battery))).astype(np.int64)
+        return policy
+
+    def _viper(self, experience: Experience):
+        """Q-DAgger: roll out the current policy (the teacher first), label the visited states
+        with the teacher's greedy action, weight them by its Q-gap max - min, aggregate, refit;
+        keep the iteration whose tree earns the best mean return on training layouts."""
+        mb = experience.env_config.max_battery
+        teacher = experience.teacher
+
+        def teacher_policy(states):
+            return np.argmax(teacher(states), axis=1).astype(np.int64)
+
+        rng = np.random.default_rng([experience.seed, 0x71BE])
+        n_ep = int(self.viper_episodes)
+        eval_seeds = training_seeds(experience.seed, int(self.viper_eval_episodes),
+                                    VIPER_EVAL_OFFSET)
+        all_codes, all_labels, all_w = [], [], []
+        best = None
+        history = []
+        policy = teacher_policy
+        for it in range(int(self.viper_iterations)):
+            seeds = training_seeds(experience.seed, n_ep, VIPER_OFFSET + it * n_ep)
+            ro = rollout(experience.make_env, seeds, policy, rng=rng)
+            q = np.asarray(teacher(ro.states), dtype=np.float64)
+            all_codes.append(feature_codes(ro.states.symbolic(mb)))
+            all_labels.append(np.argmax(q, axis=1).astype(np.int64))
+            all_w.append(q.max(axis=1) - q.min(axis=1))
+            codes, labels = np.concatenate(all_codes), np.concatenate(all_labels)
+            w = np.concatenate(all_w)
+            # States where every action is worth the same teach nothing; if all are such, fall
+            # back to plain imitation rather than fit on zero weight.
+            w = w if w.sum() > 0 else np.ones_like(w)
+            tree = self._fit_tree(codes, labels, w)
+            policy = self._student_policy(tree, mb)
+            score = float(rollout(experience.make_env, eval_seeds, policy).returns.mean())
+            history.append({"iteration": it, "mean_return": score, "n_states": int(len(codes)),
+                            "n_leaves": int(tree.get_n_leaves())})
+            if best is None or score > best[0]:
+                best = (score, tree, codes, labels)
+        return best[1], best[2], best[3], history

@@ -1,0 +1,86 @@
+"""Sun's two-level agent: Q-learning below, RER rules on top (agents.two_level)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from agents import load_agent, make_agent
+from agents.base import CURVE_COLUMNS
+from agents.two_level import TWO_LEVEL_DEFAULTS, load_top_level, save_top_level
+from dzenv.config import EnvConfig
+from extractors.formats import to_json
+
+# A fixed 3x3 map: survivors one and two steps away, an obstacle in the way of one of them.
+LAYOUT = "A . S\n. X .\nS . C"
+FIXED = EnvConfig(layout=LAYOUT, max_battery=8, max_steps=20)
+TINY = EnvConfig(size=3, n_obstacles=1, n_survivors=2, n_chargers=1, max_battery=8,
+                 max_steps=30)
+
+
+def two_level(cfg, seed=0, mode="stochastic", **tl):
+    agent = make_agent("qtable", cfg, seed=seed, top_level=mode)
+    if tl:
+        agent.params["two_level"] = tl   # until QTableAgent carries the parameter itself
+    return agent
+
+
+def test_without_the_top_level_it_is_plain_qtable():
+    plain = make_agent("qtable", TINY, seed=3)
+    c1 = plain.learn(300)
+    both = two_level(TINY, seed=3, p_rules=0.0)
+    c2 = both.learn(300)
+    assert np.array_equal(plain.table_keys(), both.table_keys())
+    assert np.array_equal(plain.table_q_values(), both.table_q_values())
+    pd.testing.assert_frame_equal(c1, c2, check_dtype=False)
+    assert both.top_level_share_ == 0.0 and len(both.rer_rules_) > 0
+
+
+@pytest.mark.parametrize("mode", ["stochastic", "weighted"])
+def test_deterministic_and_learns_on_a_fixed_map(mode):
+    runs = []
+    for _ in range(2):
+        agent = two_level(FIXED, seed=1, mode=mode)
+        curve = agent.learn(400)
+        runs.append((agent, curve))
+    (a, ca), (b, cb) = runs
+    pd.testing.assert_frame_equal(ca, cb)
+    assert np.array_equal(a.table_q_values(), b.table_q_values())
+    assert to_json(a.rer_rules_) == to_json(b.rer_rules_)
+    assert list(ca.columns) == list(CURVE_COLUMNS) and len(ca) == 400
+    assert ca["return"].iloc[-100:].mean() > ca["return"].iloc[:100].mean() + 5
+    assert ca["rescued"].iloc[-100:].mean() > 1.5                 # of 2 survivors
+    assert a.top_level_share_ > 0
+    assert a.rer_rules_.meta["top_level"] == mode
+
+
+def test_learning_continues_where_it_stopped():
+    one = two_level(FIXED, seed=2)
+    one.learn(100)
+    curve = one.learn(50)
+    assert curve["episode"].tolist() == list(range(100, 150))
+    whole = two_level(FIXED, seed=2)
+    whole.learn(100)
+    whole.learn(50)
+    assert np.array_equal(one.table_q_values(), whole.table_q_values())
+
+
+def test_parameters_are_checked():
+    with pytest.raises(ValueError, match="two_level has no parameter 'speed'"):
+        two_level(TINY, speed=1).learn(1)
+    with pytest.raises(ValueError, match="p_rules"):
+        two_level(TINY, p_rules=1.5).learn(1)
+    with pytest.raises(ValueError, match="temperature"):
+        two_level(TINY, temperature=0).learn(1)
+    with pytest.raises(ValueError, match="budget"):
+        two_level(TINY).learn(-1)
+    assert {"p_rules", "temperature", "w_bottom", "w_rules", "t_gen"} <= set(TWO_LEVEL_DEFAULTS)
+
+
+def test_rules_survive_save_and_load(tmp_path):
+    agent = two_level(FIXED, seed=0)
+    agent.learn(50)
+    agent.save(tmp_path / "a")
+    save_top_level(agent, tmp_path / "a")
+    loaded = load_agent(tmp_path / "a")
+    load_top_level(loaded, tmp_path / "a")
+    assert to_json(loaded.rer_rules_) == to_json(agent.rer_rules_)
