@@ -13,6 +13,7 @@ can run code from an untrusted file.
 from __future__ import annotations
 
 import pickle
+import warnings
 import zipfile
 from pathlib import Path
 from typing import ClassVar
@@ -120,7 +121,11 @@ class SB3Agent(Agent):
         if not path.exists():
             raise AgentFileError(f"{folder}: no {WEIGHTS_FILE}, the saved policy is missing")
         try:
-            state = torch.load(path, map_location="cpu", weights_only=True)
+            with warnings.catch_warnings():
+                # torch warns about foreign pickle protocols before refusing them; the refusal
+                # is what the user needs to see.
+                warnings.simplefilter("ignore", UserWarning)
+                state = torch.load(path, map_location="cpu", weights_only=True)
         except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError,
                 zipfile.BadZipFile, AttributeError) as exc:
             raise AgentFileError(f"{path}: damaged or not a weights file ({exc})") from exc
