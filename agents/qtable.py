@@ -46,7 +46,9 @@ class QTableAgent(Agent):
     Parameters: ``alpha=0.1, gamma=0.99, epsilon=0.1, epsilon_decay=1.0`` (per episode; 1 = off),
     ``epsilon_min=0.0, faithful="auto"`` (True/False; auto = faithful iff rules == "thesis"),
     ``top_level="off"`` ("stochastic" | "weighted": Sun's two-level agent, delegated to
-    ``agents.two_level.learn_two_level(agent, budget, progress)``).
+    ``agents.two_level.learn_two_level(agent, budget, progress)``), ``two_level={}`` (overrides
+    of ``agents.two_level.TWO_LEVEL_DEFAULTS``: rule-level probability, temperature, weights and
+    the RER thresholds).
 
     Q-table access from Python (what the two-level learner and extractors use):
 
@@ -62,7 +64,9 @@ class QTableAgent(Agent):
     name = "qtable"
     budget_unit = "episodes"
     defaults = {"alpha": 0.1, "gamma": 0.99, "epsilon": 0.1, "epsilon_decay": 1.0,
-                "epsilon_min": 0.0, "faithful": "auto", "top_level": "off"}
+                "epsilon_min": 0.0, "faithful": "auto", "top_level": "off",
+                # Overrides of agents.two_level.TWO_LEVEL_DEFAULTS (used when top_level != off).
+                "two_level": {}}
 
     def __init__(self, env_config, seed=0, **params):
         super().__init__(env_config, seed=seed, **params)
@@ -117,6 +121,10 @@ class QTableAgent(Agent):
             np.empty((0, 4))
         self._check_table(keys, values, "set_q_table")
         self._set_arrays(keys.copy(), values.copy(), len(keys))
+        if self.params["top_level"] != "off":
+            from agents.two_level import load_top_level
+
+            load_top_level(self, folder)
 
     def _check_table(self, keys, values, where):
         if values.shape != (len(keys), 4):
@@ -212,6 +220,10 @@ class QTableAgent(Agent):
             np.savez(f, keys=self.table_keys(), values=self.table_q_values(),
                      shape=self._layout_meta())
         tmp.replace(folder / TABLE_FILE)
+        if self.params["top_level"] != "off":
+            from agents.two_level import save_top_level
+
+            save_top_level(self, folder)
 
     def _load_state(self, folder: Path) -> None:
         path = folder / TABLE_FILE

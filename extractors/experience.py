@@ -159,7 +159,10 @@ def collect_experience(agent: Agent, env_config: EnvConfig, *, n_episodes: int =
         has_battery = bool((table.batteries >= 0).any())
         vb = visited.batteries if has_battery else np.full(len(visited), -1, dtype=np.int64)
         index = pd.MultiIndex.from_arrays([state_keys(table), table.batteries])
-        pos = index.get_indexer(pd.MultiIndex.from_arrays([state_keys(visited), vb]))
+        first_rows = np.flatnonzero(~index.duplicated())  # a table lists each state once;
+        pos = index[first_rows].get_indexer(                # be safe if one does not
+            pd.MultiIndex.from_arrays([state_keys(visited), vb]))
+        pos = np.where(pos >= 0, first_rows[np.maximum(pos, 0)], -1)
         new = pos < 0
         pos[new] = n_table + np.arange(int(new.sum()))
         src, dst = pos[src], pos[dst]

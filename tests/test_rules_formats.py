@@ -75,7 +75,8 @@ def test_writer_streams_atomically_and_counts_lines(tmp_path):
     grids = rng.integers(0, 4, (3000, 3, 3)).astype(np.int8)
     rows, cols = rng.integers(0, 3, 3000), rng.integers(0, 3, 3000)
     grids[np.arange(3000), rows, cols] = 0  # the format keeps states with the agent on empty
-    keys = np.unique([pack_key(g, r, c, 0, 1) for g, r, c in zip(grids, rows, cols)])
+    keys = np.unique([pack_key(g, r, c, 0, 1) for g, r, c in zip(grids, rows, cols,
+                                                                          strict=True)])
     rs = RuleSet([Rule(0, states=keys[:1000]), Rule(2, states=keys[1000:])], 3, 3, 20)
     path = tmp_path / "rules.txt"
     path.write_text("old")

@@ -1,0 +1,98 @@
+"""Third-party extractors through the entry-point group, installed for real on sys.path as a
+dist-info folder (what ``pip install`` leaves), then run end to end."""
+
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from dzenv.config import EnvConfig
+from extractors import (
+    PluginLoadError,
+    UnknownExtractorError,
+    available_extractors,
+    extractor_class,
+    make_extractor,
+)
+from extractors.experience import collect_experience
+from extractors.validator import RECORD_KEYS, RuleValidator
+
+PLUGIN = '''
+import numpy as np
+
+from extractors import Extractor, Rule, RuleSet
+
+
+class MajorityExtractor(Extractor):
+    """One rule, always firing: the agent's most frequent greedy action."""
+
+    name = "majority"
+    defaults = {"min_support": 1}
+
+    def fit(self, experience):
+        counts = np.bincount(experience.actions, minlength=4)
+        cfg = experience.env_config
+        rule = Rule(int(np.argmax(counts)), predicates=(), support=int(counts.sum()),
+                    confidence=float(counts.max() / counts.sum()))
+        self.rules_ = RuleSet([rule], cfg.n_rows, cfg.n_cols, cfg.max_battery,
+                              meta={"extractor": self.name})
+        return self
+'''
+
+ENTRY_POINTS = """\
+[dzrules.extractors]
+majority = dzplugin_demo:MajorityExtractor
+broken = dzplugin_broken:Extractor
+notone = dzplugin_demo:np
+"""
+
+
+@pytest.fixture
+def installed(tmp_path, monkeypatch):
+    (tmp_path / "dzplugin_demo.py").write_text(textwrap.dedent(PLUGIN))
+    (tmp_path / "dzplugin_broken.py").write_text("raise ImportError('needs libfoo')\n")
+    dist = tmp_path / "dzplugin_demo-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: dzplugin-demo\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(ENTRY_POINTS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield
+    for mod in ("dzplugin_demo", "dzplugin_broken"):
+        sys.modules.pop(mod, None)
+
+
+def test_plugin_runs_end_to_end(installed):
+    names = available_extractors()
+    assert {"kmeans", "tree", "majority"} <= set(names)
+    cfg = EnvConfig()
+    from agents import make_agent
+
+    agent = make_agent("random", cfg, seed=0)
+    exp = collect_experience(agent, cfg, n_episodes=3, seed=0)
+    est = make_extractor("majority", min_support=2).fit(exp)
+    assert est.get_params() == {"min_support": 2}
+    rules = est.rules_
+    assert len(rules) == 1 and (rules.predict(exp.states) == rules.rules[0].action).all()
+    rec = RuleValidator(cfg, n_heldout_episodes=3, n_policy_episodes=4).score(rules, agent, exp)
+    assert tuple(rec) == RECORD_KEYS and rec["coverage"] == 1.0 and rec["n_rules"] == 1
+    assert not np.isnan(rec["rules_mean_return"])
+
+
+def test_failing_plugin_is_named(installed):
+    with pytest.raises(PluginLoadError, match=r"'broken' \(dzplugin_broken:Extractor\) failed "
+                                              r"to load: ImportError: needs libfoo"):
+        extractor_class("broken")
+    with pytest.raises(PluginLoadError, match="'notone'.*not an extractors.Extractor"):
+        extractor_class("notone")
+    with pytest.raises(UnknownExtractorError,
+                       match="unknown extractor 'nope'; allowed: .*majority"):
+        make_extractor("nope")
+
+
+def test_builtins_are_registered_through_entry_points():
+    from extractors.kmeans import KMeansExtractor
+    from extractors.tree import TreeExtractor
+
+    assert extractor_class("kmeans") is KMeansExtractor
+    assert extractor_class("tree") is TreeExtractor

@@ -1,0 +1,280 @@
+"""The RuleValidator: the thesis's validity triple, fidelity and coverage, the flat record, the
+stacked bar chart, and the ``benchmarks.validate`` command line."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agents.base import Agent
+from benchmarks.validate import main as validate_main
+from dzenv.batch import StateBatch
+from dzenv.config import EnvConfig
+from dzenv.keys import pack_key, unpack_keys
+from dzenv.layout import parse_map
+from extractors.experience import collect_experience
+from extractors.formats import parse_thesis_text
+from extractors.ruleset import Predicate, Rule, RuleSet
+from extractors.tree import TreeExtractor
+from extractors.validator import (
+    OBSTACLE,
+    RECORD_KEYS,
+    STATIC,
+    VALID,
+    RuleValidator,
+    classify_pairs,
+    fidelity_coverage,
+    plot_validity,
+    validity,
+    validity_of,
+    validity_pairs,
+)
+
+# Five (rule, state) pairs with hand-checked outcomes on 3x3 grids:
+#   rule 1 Right: S1 walks into X (obstacle), S2 rescues S (valid)
+#   rule 2 Up:    S1 bumps the border (static), S3 moves up (valid)
+#   rule 3 Down:  S3 walks into X (obstacle)
+S1 = "A X .\n. S .\n. . C"
+S2 = ". A S\n. . .\nX . C"
+S3 = ". . .\nA . .\nX . ."
+HAND_FILE = f"""IF
+
+{S1}
+
+{S2}
+
+THEN Right
+
+----
+
+IF
+
+{S1}
+
+{S3}
+
+THEN Up
+
+----
+
+IF
+
+{S3}
+
+THEN Down
+
+----
+
+"""
+
+
+def test_hand_made_file_known_percentages_both_rule_sets():
+    rs = parse_thesis_text(HAND_FILE)
+    # v1: an obstacle hit leaves the agent in place; obstacle-first still counts it as a hit.
+    assert validity_of(rs, rules="v1") == {"valid_pct": 40.0, "obstacle_pct": 40.0,
+                                           "static_pct": 20.0, "n_pairs": 5}
+    # The thesis's listing checks "state changed" first: under v1 a bump is then static.
+    assert validity_of(rs, rules="v1", order="thesis") == {
+        "valid_pct": 40.0, "obstacle_pct": 0.0, "static_pct": 60.0, "n_pairs": 5}
+    # Thesis rules: the agent walks onto the obstacle, so both orders agree.
+    for order in ("obstacle-first", "thesis"):
+        assert validity_of(rs, rules="thesis", order=order) == {
+            "valid_pct": 40.0, "obstacle_pct": 40.0, "static_pct": 20.0, "n_pairs": 5}
+
+
+def keys_of(*layouts):
+    out = []
+    for lay in layouts:
+        grid, (r, c) = parse_map(lay)
+        out.append(pack_key(grid, r, c, 0, 1))
+    return np.array(out, dtype=np.int64)
+
+
+@pytest.mark.parametrize("layout, action, v1, thesis_rules", [
+    ("A S\n. .", 3, VALID, VALID),          # rescue
+    ("A .\n. .", 1, VALID, VALID),          # plain move
+    ("A X\n. .", 3, OBSTACLE, OBSTACLE),    # into an obstacle
+    ("A .\n. .", 0, STATIC, STATIC),        # into the border
+    (". .\n. A", 3, STATIC, STATIC),
+])
+def test_single_pairs(layout, action, v1, thesis_rules):
+    keys = keys_of(layout)
+    assert classify_pairs(keys, [action], 2, 2, 20, False)[0] == v1
+    assert classify_pairs(keys, [action], 2, 2, 20, True)[0] == thesis_rules
+
+
+def test_agent_on_a_charger_bumping_the_border_is_static():
+    grid = np.array([[3, 0], [0, 2]], dtype=np.int8)
+    key = np.array([pack_key(grid, 0, 0, 0, 1)])
+    assert classify_pairs(key, [0], 2, 2, 20, False)[0] == STATIC
+
+
+def test_orders_agree_under_thesis_rules_unless_the_agent_stands_on_an_obstacle():
+    rng = np.random.default_rng(1)
+    keys = rng.integers(0, 4**9 * 9, 20_000)
+    grids, rows, cols, _ = unpack_keys(keys, 3, 3, 1)
+    actions = rng.integers(0, 4, len(keys))
+    on_obstacle = grids[np.arange(len(keys)), rows, cols] == 1
+    a = classify_pairs(keys, actions, 3, 3, 20, True, "obstacle-first")
+    b = classify_pairs(keys, actions, 3, 3, 20, True, "thesis")
+    assert (a[~on_obstacle] == b[~on_obstacle]).all()
+    # The one exception: standing on an obstacle (only under thesis rules) and bumping the
+    # border "hits" the obstacle underfoot without moving; the listing calls that static.
+    differ = a != b
+    assert differ.any() and on_obstacle[differ].all()
+    assert (a[differ] == OBSTACLE).all() and (b[differ] == STATIC).all()
+    # Under v1 the orders differ exactly on the bumps.
+    a1 = classify_pairs(keys, actions, 3, 3, 20, False, "obstacle-first")
+    b1 = classify_pairs(keys, actions, 3, 3, 20, False, "thesis")
+    assert ((a1 != b1) == ((a1 == OBSTACLE) & (b1 == STATIC))).all()
+    assert not (b1 == OBSTACLE).any()
+
+
+def test_validity_is_fast_on_a_million_pairs():
+    import time
+
+    keys = np.random.default_rng(0).integers(0, 4**16 * 16, 1_000_000)
+    classify_pairs(keys[:10], np.zeros(10), 4, 4, 20, False)  # compiled
+    start = time.perf_counter()
+    cats = classify_pairs(keys, np.zeros(len(keys)), 4, 4, 20, False)
+    assert time.perf_counter() - start < 5.0
+    assert len(cats) == len(keys)
+
+
+def batch_of(*layouts, battery=20):
+    grids, rows, cols = [], [], []
+    for lay in layouts:
+        g, (r, c) = parse_map(lay)
+        grids.append(g)
+        rows.append(r)
+        cols.append(c)
+    return StateBatch(np.array(grids), rows, cols, [battery] * len(layouts))
+
+
+def test_predicate_rules_use_the_first_firing_rule_and_distinct_states():
+    rs = RuleSet([Rule(3, predicates=(Predicate("right", ("obstacle",)),)),
+                  Rule(0, predicates=(Predicate("up", ("wall",)),))], 2, 2, 20)
+    states = batch_of("A X\n. .", "A X\n. .", "A .\n. .", ". .\nA .", battery=20)
+    keys, actions, owners = validity_pairs(rs, states)
+    # State 1 twice counts once; state 2 fires rule 1 (Up into the wall); state 3 no rule.
+    assert sorted(zip(owners.tolist(), actions.tolist(), strict=True)) == [(0, 3), (1, 0)]
+    cfg = EnvConfig(size=2, n_obstacles=0, n_survivors=1, n_chargers=0)
+    assert validity(rs, cfg, states=states) == {"valid_pct": 0.0, "obstacle_pct": 50.0,
+                                                "static_pct": 50.0, "n_pairs": 2}
+    with pytest.raises(ValueError, match="evaluation states"):
+        validity(rs, cfg)
+    with pytest.raises(ValueError, match="4x4"):
+        validity(rs, EnvConfig())
+
+
+def test_empty_ruleset_gives_nan_percentages():
+    res = validity_of(RuleSet([], 2, 2, 20))
+    assert res["n_pairs"] == 0 and math.isnan(res["valid_pct"])
+
+
+def test_fidelity_and_coverage():
+    rs = RuleSet([Rule(3, predicates=(Predicate("right", ("obstacle",)),))], 2, 2, 20)
+    states = batch_of("A X\n. .", "A X\n. .", "A .\n. .", ". .\nA .")
+    res = fidelity_coverage(rs, states, np.array([3, 1, 0, 0]))
+    assert res == {"fidelity": 0.5, "fidelity_all": 0.25, "coverage": 0.5}
+
+
+class FeatureAgent(Agent):
+    """Goes towards the nearest survivor; down when there is none to see: a function of the
+    symbolic features, so a tree can match it exactly."""
+
+    name = "feature-test"
+    defaults: dict = {}
+
+    def learn(self, budget, progress=False):
+        raise NotImplementedError
+
+    def action_values(self, states):
+        f = states.symbolic(self.env_config.max_battery)
+        act = np.where(f[:, 5] >= 2, f[:, 5] - 2, 1)
+        q = -np.ones((len(states), 4))
+        q[np.arange(len(states)), act] = 0.0
+        return q
+
+
+def test_score_gives_one_flat_record():
+    cfg = EnvConfig()
+    agent = FeatureAgent(cfg)
+    exp = collect_experience(agent, cfg, n_episodes=10, seed=0)
+    rules = TreeExtractor(max_leaf_nodes=None).fit(exp).rules_
+    val = RuleValidator(cfg, n_heldout_episodes=5, n_policy_episodes=8, seed=0)
+    rec = val.score(rules, agent, exp, extraction_seconds=0.25)
+    assert tuple(rec) == RECORD_KEYS
+    assert all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rec.values())
+    assert rec["fidelity"] == rec["fidelity_all"] == rec["coverage"] == 1.0
+    assert rec["train_fidelity"] == 1.0 and rec["train_coverage"] == 1.0
+    assert rec["rules_fallback_pct"] == 0.0
+    # A tree that copies the agent plays as the agent does.
+    assert rec["rules_mean_return"] == rec["agent_mean_return"]
+    assert rec["rules_rescue_rate"] == rec["agent_rescue_rate"]
+    assert rec["valid_pct"] + rec["obstacle_pct"] + rec["static_pct"] == pytest.approx(100)
+    assert rec["n_rules"] == len(rules) and rec["text_lines"] == len(rules)
+    assert rec["extraction_seconds"] == 0.25 and rec["heldout_states"] > 0
+    # Deterministic, and no rules at all: nothing fires, the random fallback plays.
+    assert val.score(rules, agent, exp, extraction_seconds=0.25) == rec
+    empty = val.score(RuleSet([], 4, 4, 20), agent, policy=True)
+    assert empty["coverage"] == 0.0 and empty["rules_fallback_pct"] == 100.0
+    assert math.isnan(empty["fidelity"]) and math.isnan(empty["extraction_seconds"])
+    quick = RuleValidator(cfg, n_heldout_episodes=5, fallback="agent").score(
+        RuleSet([], 4, 4, 20), agent, policy=False)
+    assert math.isnan(quick["rules_mean_return"]) and quick["coverage"] == 0.0
+
+
+def test_validator_rejects_bad_options():
+    with pytest.raises(ValueError, match="fallback must be one of random, agent"):
+        RuleValidator(EnvConfig(), fallback="oracle")
+    with pytest.raises(ValueError, match="order"):
+        RuleValidator(EnvConfig(), order="sideways")
+
+
+def test_plot_validity_writes_pngs(tmp_path):
+    out = plot_validity((31.92, 11.38, 56.69), tmp_path / "one.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    recs = [{"valid_pct": 40.0, "obstacle_pct": 40.0, "static_pct": 20.0},
+            {"valid_pct": 90.0, "obstacle_pct": 5.0, "static_pct": 5.0}]
+    plot_validity(recs, tmp_path / "two.png", labels=["kmeans", "tree"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.png", "two.png"]
+    with pytest.raises(ValueError, match="labels"):
+        plot_validity(recs, tmp_path / "x.png", labels=["a"])
+
+
+# --- the command line -------------------------------------------------------------------------
+def test_cli_prints_the_percentages_and_plots(tmp_path, capsys):
+    path = tmp_path / "rules.txt"
+    path.write_text(HAND_FILE)
+    assert validate_main([str(path), "--rules", "thesis", "--plot", str(tmp_path / "p.png")]) == 0
+    out = capsys.readouterr().out
+    assert "valid: 40.00%" in out and "obstacle violations: 40.00%" in out
+    assert "static violations: 20.00%" in out and (tmp_path / "p.png").exists()
+    assert validate_main([str(path), "--order", "thesis"]) == 0
+    assert "static violations: 60.00%" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("content, fragment", [
+    (None, "no such file"),
+    ("IF\n\n. Q\nA .\n\nTHEN Up\n", "line 3: unknown symbol 'Q'"),
+    ("IF\n\n. .\nA .\n\n", "no THEN"),
+])
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, content, fragment):
+    path = tmp_path / "rules.txt"
+    if content is not None:
+        path.write_text(content)
+    assert validate_main([str(path)]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_cli_module_help_and_exit_status(tmp_path):
+    run = [sys.executable, "-m", "benchmarks.validate"]
+    helped = subprocess.run(run + ["--help"], capture_output=True, text=True, check=False)
+    assert helped.returncode == 0 and "--plot" in helped.stdout and "thesis" in helped.stdout
+    bad = subprocess.run(run + [str(tmp_path / "missing.txt")], capture_output=True, text=True,
+                         check=False)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
