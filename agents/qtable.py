@@ -121,10 +121,6 @@ class QTableAgent(Agent):
             np.empty((0, 4))
         self._check_table(keys, values, "set_q_table")
         self._set_arrays(keys.copy(), values.copy(), len(keys))
-        if self.params["top_level"] != "off":
-            from agents.two_level import load_top_level
-
-            load_top_level(self, folder)
 
     def _check_table(self, keys, values, where):
         if values.shape != (len(keys), 4):
@@ -255,3 +251,7 @@ class QTableAgent(Agent):
         except ValueError as exc:
             raise AgentFileError(str(exc)) from exc
         self._set_arrays(keys.copy(), values.copy(), len(keys))
+        if self.params["top_level"] != "off":
+            from agents.two_level import load_top_level
+
+            load_top_level(self, folder)

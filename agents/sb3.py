@@ -63,6 +63,8 @@ class SB3Agent(Agent):
 
     algo: ClassVar[type]
     budget_unit = "steps"
+    #: Parameters of ours, not the SB3 algorithm's (never passed to it).
+    own_params: ClassVar[tuple[str, ...]] = ("net_arch",)
 
     def __init__(self, env_config, seed=0, **params):
         super().__init__(env_config, seed=seed, **params)
@@ -79,10 +81,11 @@ class SB3Agent(Agent):
             torch.set_num_threads(1)
             self._recorder = CurveRecorder(
                 FlatObservation(DisasterZoneEnv(**self.env_config.kwargs())))
-            kwargs = {k: v for k, v in self.params.items() if k != "net_arch"}
+            kwargs = {k: v for k, v in self.params.items() if k not in self.own_params}
             try:
                 self._model = self.algo(
-                    "MlpPolicy", self._recorder, seed=self.seed, device="cpu", verbose=0,
+                    "MlpPolicy", self._train_env(self._recorder), seed=self.seed,
+                    device="cpu", verbose=0,
                     policy_kwargs={"net_arch": list(self.params["net_arch"])}, **kwargs)
             except TypeError as exc:
                 raise ValueError(f"agent {self.name!r}: bad parameter ({exc})") from exc
@@ -97,6 +100,11 @@ class SB3Agent(Agent):
         model.learn(total_timesteps=int(budget), progress_bar=progress,
                     reset_num_timesteps=False)
         return pd.DataFrame(self._recorder.rows[done_before:], columns=list(CURVE_COLUMNS))
+
+    def _train_env(self, env: gym.Env) -> gym.Env:
+        """The environment the algorithm trains on, wrapped around the curve recorder (so the
+        learning curve keeps the environment's own rewards); subclasses may wrap it."""
+        return env
 
     def _tensor(self, states: StateBatch) -> torch.Tensor:
         if len(states) == 0:
@@ -160,7 +168,21 @@ class DQNAgent(SB3Agent):
     defaults = {"learning_rate": 1e-3, "buffer_size": 100_000, "learning_starts": 1_000,
                 "batch_size": 64, "gamma": 0.99, "train_freq": 4, "gradient_steps": 1,
                 "target_update_interval": 1_000, "exploration_fraction": 0.3,
-                "exploration_final_eps": 0.05, "net_arch": [256, 256]}
+                "exploration_final_eps": 0.05, "net_arch": [256, 256], "reward_scale": 1.0}
+
+    own_params = ("net_arch", "reward_scale")
+
+    def __init__(self, env_config, seed=0, **params):
+        super().__init__(env_config, seed=seed, **params)
+        scale = self.params["reward_scale"]
+        if isinstance(scale, bool) or not isinstance(scale, int | float) or not scale > 0:
+            raise ValueError(f"reward_scale must be a positive number, got {scale!r}")
+
+    def _train_env(self, env):
+        scale = float(self.params["reward_scale"])
+        if scale == 1.0:
+            return env
+        return gym.wrappers.TransformReward(env, lambda r: r * scale)
 
     def _values(self, obs):
         return self.model.q_net(obs)

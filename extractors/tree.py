@@ -49,9 +49,10 @@ def decode_codes(codes: np.ndarray) -> np.ndarray:
 
 def _aggregate(codes: np.ndarray, labels: np.ndarray, weights: np.ndarray):
     """Unique (feature row, label) pairs with summed weights and counts."""
-    pairs, inv = np.unique(np.stack([codes, labels], axis=1), axis=0, return_inverse=True)
+    # One int64 per pair: a 1-D unique is many times faster than a row-wise one on millions.
+    pairs, inv = np.unique(np.asarray(codes, dtype=np.int64) * 4 + labels, return_inverse=True)
     inv = inv.ravel()
-    return (pairs[:, 0], pairs[:, 1], np.bincount(inv, weights=weights),
+    return (pairs // 4, pairs % 4, np.bincount(inv, weights=weights),
             np.bincount(inv).astype(np.float64))
 
 

@@ -27,7 +27,7 @@ from extractors import Extractor, Rule, RuleSet
 class MajorityExtractor(Extractor):
     """One rule, always firing: the agent's most frequent greedy action."""
 
-    name = "majority"
+    name = "demo_majority"
     defaults = {"min_support": 1}
 
     def fit(self, experience):
@@ -42,7 +42,7 @@ class MajorityExtractor(Extractor):
 
 ENTRY_POINTS = """\
 [dzrules.extractors]
-majority = dzplugin_demo:MajorityExtractor
+demo_majority = dzplugin_demo:MajorityExtractor
 broken = dzplugin_broken:Extractor
 notone = dzplugin_demo:np
 """
@@ -64,13 +64,13 @@ def installed(tmp_path, monkeypatch):
 
 def test_plugin_runs_end_to_end(installed):
     names = available_extractors()
-    assert {"kmeans", "tree", "majority"} <= set(names)
+    assert {"kmeans", "tree", "demo_majority"} <= set(names)
     cfg = EnvConfig()
     from agents import make_agent
 
     agent = make_agent("random", cfg, seed=0)
     exp = collect_experience(agent, cfg, n_episodes=3, seed=0)
-    est = make_extractor("majority", min_support=2).fit(exp)
+    est = make_extractor("demo_majority", min_support=2).fit(exp)
     assert est.get_params() == {"min_support": 2}
     rules = est.rules_
     assert len(rules) == 1 and (rules.predict(exp.states) == rules.rules[0].action).all()
@@ -86,7 +86,7 @@ def test_failing_plugin_is_named(installed):
     with pytest.raises(PluginLoadError, match="'notone'.*not an extractors.Extractor"):
         extractor_class("notone")
     with pytest.raises(UnknownExtractorError,
-                       match="unknown extractor 'nope'; allowed: .*majority"):
+                       match="unknown extractor 'nope'; allowed: .*demo_majority"):
         make_extractor("nope")
 
 
