@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 PRESETS_PATH = Path(__file__).with_name("presets.toml")
-SECTIONS = ("env", "budget", "agents", "extractors", "experience", "validator", "eval")
+SECTIONS = ("env", "budget", "agents", "extractors", "experience", "validator")
 # Arguments the harness fills in per cell; a preset or --set may not override them.
 _RESERVED = {"agent", "env_config", "seed", "self", "policy", "fallback_fn"}
 
@@ -36,7 +36,6 @@ class StudyConfig:
     extractors: dict = field(default_factory=dict)   # name -> params
     experience: dict = field(default_factory=dict)
     validator: dict = field(default_factory=dict)
-    eval: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -162,16 +161,14 @@ def env_defaults() -> dict:
 
 def _library_defaults() -> dict[str, dict]:
     try:
-        from agents.evaluate import evaluate_agent
         from extractors.experience import collect_experience
         from extractors.validator import RuleValidator
     except ModuleNotFoundError as exc:
         raise HarnessError(f"this checkout lacks {exc.name}; the harness needs "
-                           "agents.evaluate, extractors.experience and extractors.validator"
+                           "extractors.experience and extractors.validator"
                            ) from exc
     return {"experience": signature_defaults(collect_experience),
-            "validator": signature_defaults(RuleValidator.__init__),
-            "eval": signature_defaults(evaluate_agent)}
+            "validator": signature_defaults(RuleValidator.__init__)}
 
 
 def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
@@ -219,7 +216,6 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
         preset=preset_name, env=env, agents=agents, extractors=extractors,
         experience=check_params("experience", raw.get("experience", {}), lib["experience"]),
         validator=check_params("validator", raw.get("validator", {}), lib["validator"]),
-        eval=check_params("eval", raw.get("eval", {}), lib["eval"]),
     )
 
 

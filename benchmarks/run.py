@@ -13,13 +13,13 @@ examples:
   python -m benchmarks.run --preset thesis --set env.rules=thesis --agent qtable \\
       --extractor kmeans --out results/thesis-reproduction
   python -m benchmarks.run --preset tiny --agent qtable --extractor tree \\
-      --set agents.qtable.alpha=0.2 --set agents.qtable.budget=5000 --set eval.n_episodes=100
+      --set agents.qtable.alpha=0.2 --set agents.qtable.budget=5000 --set validator.n_policy_episodes=100
   python -m benchmarks.run --agent all --extractor all --executor ray --ray-address auto
   python -m benchmarks.run --list
 
 --set keys: env.KEY (size, n_obstacles, n_survivors, n_chargers, max_battery, max_steps,
 rules, layout), agents.AGENT.budget and agents.AGENT.PARAM, extractors.EXTRACTOR.PARAM,
-experience.KEY, validator.KEY, eval.n_episodes, budget.episodes / budget.steps. Values are
+experience.KEY, validator.KEY, budget.episodes / budget.steps. Values are
 literals (5000, 0.2, true, null, thesis, "[64, 64]"); a value must have its default's type.
 
 A rerun with the same --out skips finished cells and retries failed ones. Bad input exits

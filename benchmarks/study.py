@@ -132,7 +132,7 @@ def group_specs(config: StudyConfig, seeds: list[int], out: Path, meta: dict,
     of every cell of the study. Raises HarnessError where ``out`` holds results made with
     other settings, rather than mixing them into one table."""
     shared = {"env": config.env, "experience": config.experience,
-              "validator": config.validator, "eval": config.eval}
+              "validator": config.validator}
     specs, cells = [], []
     for agent, a in config.agents.items():
         for seed in seeds:
@@ -215,11 +215,12 @@ def _run_group(spec: dict, root: Path) -> dict:
         t0 = time.perf_counter()
         experience = _collect(agent, env_config, spec)
         experience_seconds = time.perf_counter() - t0
-        agent_eval = _evaluate(agent, env_config, spec)
         from extractors.validator import RuleValidator
 
-        # One validator per agent: it caches the agent's held-out states and evaluation.
+        # One validator per agent: it caches the agent's held-out states and evaluation, and
+        # evaluates the agent on the very episodes its rules are run on.
         validator = RuleValidator(env_config, seed=spec["seed"], **spec["validator"])
+        agent_eval = validator.agent_evaluation(agent)
     except Exception as exc:  # the whole group fails: every cell records why
         stage = "training" if not agent_folder.exists() else "experience/evaluation"
         for name, ext in spec["extractors"].items():
@@ -260,12 +261,6 @@ def _collect(agent, env_config, spec):
     from extractors.experience import collect_experience
 
     return collect_experience(agent, env_config, seed=spec["seed"], **spec["experience"])
-
-
-def _evaluate(agent, env_config, spec) -> dict:
-    from agents.evaluate import evaluate_agent
-
-    return evaluate_agent(agent, env_config, seed=spec["seed"], **spec["eval"])
 
 
 def _cell_config(spec, name, ext, agent_folder_rel: str) -> dict:

@@ -207,6 +207,11 @@ class RuleValidator:
         self._cache[id(agent)] = hit
         return hit[1], hit[2], hit[3]
 
+    def agent_evaluation(self, agent) -> dict:
+        """``evaluate_agent`` on the same held-out episodes as the rule policy (cached), so the
+        rules and the agent they explain are compared episode for episode."""
+        return dict(self._agent_data(agent, need_eval=True)[2])
+
     def rule_policy(self, ruleset: RuleSet, agent, n_episodes: int | None = None) -> dict:
         """``evaluate_policy`` of the rules, plus the share of decisions no rule made."""
         counts = [0, 0]

@@ -130,7 +130,7 @@ def test_failing_extractor_is_isolated_and_retried(plugin, tmp_path, capsys):  #
     (["--set", "env.rules=v9"], ["rules", "thesis"]),
     (["--set", "nosection.x=1"], ["nosection", "allowed", "env"]),
     (["--set", "env.size"], ["KEY=VALUE"]),
-    (["--set", "eval.nosuch=3"], ["nosuch", "n_episodes"]),
+    (["--set", "validator.nosuch=3"], ["nosuch", "n_policy_episodes"]),
     (["--n-seeds", "0"], ["--n-seeds"]),
 ])
 def test_bad_input_exits_2_with_one_line(plugin, tmp_path, capsys, args, words):  # noqa: F811
