@@ -168,7 +168,7 @@ class DQNAgent(SB3Agent):
     defaults = {"learning_rate": 1e-3, "buffer_size": 100_000, "learning_starts": 1_000,
                 "batch_size": 64, "gamma": 0.99, "train_freq": 4, "gradient_steps": 1,
                 "target_update_interval": 1_000, "exploration_fraction": 0.3,
-                "exploration_final_eps": 0.05, "net_arch": [256, 256], "reward_scale": 1.0}
+                "exploration_final_eps": 0.05, "net_arch": [256, 256], "reward_scale": 1.0, "n_steps": 1}
 
     own_params = ("net_arch", "reward_scale")
 

@@ -132,7 +132,7 @@ class RuleSet:
         exact = [i for i, r in enumerate(self.rules) if r.is_exact]
         # All exact rules in one sorted lookup: twenty np.isin calls over millions of keys
         # cost seconds each. The lowest rule index per key is the first rule that fires.
-        exact_first = _first_exact_rule(self.rules, exact, keys) if exact else None
+        exact_first = _lookup(self._exact_index(exact), keys) if exact else None
         features = None
         for i, rule in enumerate(self.rules):
             free = out == NO_RULE
@@ -147,6 +147,16 @@ class RuleSet:
             out[hit] = i
         return out
 
+    def _exact_index(self, exact: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        # Sorting millions of keys takes a second; a rule policy asks once per step, so the
+        # index is kept until the rules (or their state arrays) change.
+        signature = tuple((i, id(self.rules[i].states)) for i in exact)
+        cached = getattr(self, "_index_cache", None)
+        if cached is None or cached[0] != signature:
+            cached = (signature, _exact_index(self.rules, exact))
+            self._index_cache = cached
+        return cached[1]
+
     def predict(self, states: StateBatch) -> np.ndarray:
         """The action of the first rule that fires, ``NO_RULE`` (-1) where none fires."""
         idx = self.which_rule(states)
@@ -154,15 +164,20 @@ class RuleSet:
         return actions[idx]  # idx -1 picks the trailing NO_RULE
 
 
-def _first_exact_rule(rules, exact, keys) -> np.ndarray:
-    """For each key, the lowest index among the exact-state rules holding it, or NO_RULE."""
+def _exact_index(rules, exact) -> tuple[np.ndarray, np.ndarray]:
+    """Every exact-state key, sorted, with the lowest index among the rules holding it."""
     all_keys = np.concatenate([rules[i].states for i in exact])
     owner = np.concatenate([np.full(len(rules[i].states), i, dtype=np.int64) for i in exact])
     order = np.lexsort((owner, all_keys))  # by key, then by rule index
     all_keys, owner = all_keys[order], owner[order]
     first = np.ones(len(all_keys), dtype=bool)
     first[1:] = all_keys[1:] != all_keys[:-1]
-    all_keys, owner = all_keys[first], owner[first]
+    return all_keys[first], owner[first]
+
+
+def _lookup(index: tuple[np.ndarray, np.ndarray], keys: np.ndarray) -> np.ndarray:
+    """For each key, the first exact-state rule holding it, or NO_RULE."""
+    all_keys, owner = index
     out = np.full(len(keys), NO_RULE, dtype=np.int64)
     if not len(all_keys):
         return out
