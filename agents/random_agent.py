@@ -8,16 +8,23 @@ import pandas as pd
 from agents.base import Agent, register_agent
 from agents.rollout import run_episodes
 
+_NOISE_STREAM = 0xACE  # the action-value generator: default_rng([seed, _NOISE_STREAM])
+
 
 @register_agent
 class RandomAgent(Agent):
-    """Acts uniformly at random. Its action values are i.i.d. uniform noise drawn from a
-    generator seeded by the agent's seed and the state, so that ``predict`` (their argmax) is a
-    reproducible random choice."""
+    """Acts uniformly at random. Its action values are fresh uniform noise on every call, drawn
+    from a generator seeded by the agent's seed, so that ``predict`` (their argmax) is a uniform
+    random action and a run is reproducible from its seed. (Noise fixed per state would make a
+    deterministic policy that can loop forever on a fixed layout: not a floor.)"""
 
     name = "random"
     budget_unit = "episodes"
     defaults: dict = {}
+
+    def __init__(self, env_config, seed=0, **params):
+        super().__init__(env_config, seed=seed, **params)
+        self._noise = np.random.default_rng([self.seed, _NOISE_STREAM])
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
         # Nothing to learn; the curve records what random play earns, for the plots.
@@ -26,9 +33,4 @@ class RandomAgent(Agent):
                             seed=self.seed, progress=progress, desc="random")
 
     def action_values(self, states):
-        keys = states.keys(1)
-        out = np.empty((len(states), 4))
-        for i, k in enumerate(keys):
-            out[i] = np.random.default_rng([self.seed, int(k) & 0xFFFFFFFF,
-                                            int(states.batteries[i]) + 1]).random(4)
-        return out
+        return self._noise.random((len(states), 4))

@@ -13,7 +13,8 @@ examples:
   python -m benchmarks.run --preset thesis --set env.rules=thesis --agent qtable \\
       --extractor kmeans --out results/thesis-reproduction
   python -m benchmarks.run --preset tiny --agent qtable --extractor tree \\
-      --set agents.qtable.alpha=0.2 --set agents.qtable.budget=5000 --set validator.n_policy_episodes=100
+      --set agents.qtable.alpha=0.2 --set agents.qtable.budget=5000 \\
+      --set validator.n_policy_episodes=100
   python -m benchmarks.run --agent all --extractor all --executor ray --ray-address auto
   python -m benchmarks.run --list
 

@@ -20,7 +20,8 @@ def test_random_agent_experience_is_consistent():
     n = len(exp.states)
     tr = exp.transitions
     assert n > 0 and exp.q_values.shape == (n, 4)
-    assert (exp.actions == agent.predict(exp.states)).all()
+    # A random agent draws fresh values per call: the greedy labels are those of q_values.
+    assert (exp.actions == np.argmax(exp.q_values, axis=1)).all()
     assert tr.state.max() < n and tr.next_state.max() < n
     assert sorted(set(tr.episode.tolist())) == list(range(8))
     # Consecutive transitions of one episode chain: y of step t is x of step t + 1.
@@ -31,7 +32,8 @@ def test_random_agent_experience_is_consistent():
     env = exp.make_env()
     env.reset(seed=0)
     assert exp.teacher(exp.states[:2]).shape == (2, 4)
-    again = collect_experience(agent, CFG, n_episodes=8, seed=3, epsilon=0.1)
+    again = collect_experience(make_agent("random", CFG, seed=0), CFG, n_episodes=8, seed=3,
+                               epsilon=0.1)
     assert (again.keys == exp.keys).all() and (again.transitions.action == tr.action).all()
 
 
