@@ -161,14 +161,20 @@ def _ppo():
 
 @register_agent
 class DQNAgent(SB3Agent):
-    """SB3 DQN. Defaults: see ``docs/agents.md`` for how they were chosen."""
+    """SB3 DQN. Defaults: see ``docs/agents.md`` for how they were chosen.
+
+    ``reward_scale`` multiplies the rewards of the training environment only (the learning
+    curve and evaluation keep the environment's own rewards); a positive factor leaves the
+    optimal policy unchanged. ``n_steps`` is SB3's n-step return (1 = plain DQN).
+    """
 
     name = "dqn"
     algo = property(lambda self: _dqn())
     defaults = {"learning_rate": 1e-3, "buffer_size": 100_000, "learning_starts": 1_000,
                 "batch_size": 64, "gamma": 0.99, "train_freq": 4, "gradient_steps": 1,
                 "target_update_interval": 1_000, "exploration_fraction": 0.3,
-                "exploration_final_eps": 0.05, "net_arch": [256, 256], "reward_scale": 1.0, "n_steps": 1}
+                "exploration_final_eps": 0.05, "n_steps": 1, "net_arch": [256, 256],
+                "reward_scale": 0.1}
 
     own_params = ("net_arch", "reward_scale")
 

@@ -51,3 +51,16 @@ def test_bad_parameters():
         make_agent("dqn", CFG, net_arch=[])
     with pytest.raises(ValueError, match="budget"):
         make_agent("dqn", CFG).learn(0)
+
+
+def test_dqn_reward_scale_trains_on_scaled_rewards_but_records_the_env_rewards():
+    # Before learning_starts the actions are seeded random draws: both runs act alike, and
+    # the learning curve must show the environment's own returns whatever the scale.
+    a, b = (make_agent("dqn", CFG, seed=2, learning_starts=10_000, reward_scale=s)
+            for s in (0.1, 1.0))
+    ca, cb = a.learn(400), b.learn(400)
+    assert ca.equals(cb)
+    assert a.model.replay_buffer.rewards[:400].sum() == pytest.approx(
+        0.1 * b.model.replay_buffer.rewards[:400].sum(), rel=1e-5)
+    with pytest.raises(ValueError, match="reward_scale"):
+        make_agent("dqn", CFG, reward_scale=0)
