@@ -185,3 +185,12 @@ class KMeansExtractor(Extractor):
         # Overlapping descriptions: the most trustworthy rule speaks first.
         rules.sort(key=lambda r: (-r.confidence, -r.support, r.stats["cluster"]))
         return rules
+
+
+class GeneralisingKMeansExtractor(KMeansExtractor):
+    """``kmeans`` with ``generalise=True``: each cluster described by the feature predicates its
+    states share, so that its rules fire on unseen states. Registered under its own name so a
+    study compares it with the thesis's exact-state rules side by side."""
+
+    name = "kmeans-gen"
+    defaults = {**KMeansExtractor.defaults, "generalise": True}

@@ -182,3 +182,10 @@ class TreeExtractor(Extractor):
             if best is None or score > best[0]:
                 best = (score, tree, codes, labels)
         return best[1], best[2], best[3], history
+
+
+class ViperExtractor(TreeExtractor):
+    """``tree`` with ``viper=True`` (Q-DAgger), under its own name for side-by-side studies."""
+
+    name = "viper"
+    defaults = {**TreeExtractor.defaults, "viper": True}

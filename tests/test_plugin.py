@@ -96,3 +96,13 @@ def test_builtins_are_registered_through_entry_points():
 
     assert extractor_class("kmeans") is KMeansExtractor
     assert extractor_class("tree") is TreeExtractor
+
+
+def test_variants_are_registered_with_their_option_on():
+    from extractors.kmeans import KMeansExtractor
+    from extractors.tree import TreeExtractor
+
+    gen, viper = make_extractor("kmeans-gen"), make_extractor("viper")
+    assert isinstance(gen, KMeansExtractor) and gen.generalise is True
+    assert isinstance(viper, TreeExtractor) and viper.viper is True
+    assert make_extractor("kmeans").generalise is False and make_extractor("tree").viper is False
