@@ -19,6 +19,25 @@ from benchmarks.study import agent_relpath, commit_packed, pack, run_group, work
 RAY_INSTALL_HINT = "pip install -e '.[ray]' (or pip install 'ray[default]>=2.9')"
 
 
+def _exit_with_parent(parent: int) -> None:
+    """A pool worker outlives a driver killed by a signal (even kill -9) and would go on
+    training and committing cells into a study folder no driver holds; end it instead."""
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
+def init_local_worker(parent: int) -> None:
+    _exit_with_parent(parent)
+    init_worker()
+
+
 def init_worker() -> None:
     # Several trainings at once: one intra-op thread each, or they fight over the cores.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -46,7 +65,7 @@ class LocalExecutor:
             return
         pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(specs)),
                                    mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=init_worker)
+                                   initializer=init_local_worker, initargs=(os.getpid(),))
         try:
             futures = {pool.submit(run_group, spec, str(out)): spec for spec in specs}
             for future in as_completed(futures):

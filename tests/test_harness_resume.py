@@ -58,3 +58,38 @@ def test_jobs_2_matches_jobs_1(plugin, tmp_path):  # noqa: F811
         one = json.loads((tmp_path / "one" / rel).read_text())
         two = json.loads((tmp_path / "two" / rel).read_text())
         assert timing_free(one) == timing_free(two)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"  # an orphan's zombie waits for init; it no longer runs
+
+
+@pytest.mark.slow
+def test_workers_die_with_a_killed_driver(plugin, tmp_path):  # noqa: F811
+    # kill -9 of the driver alone (not its group): the pool workers must not go on writing.
+    args = [sys.executable, "-m", "benchmarks.run", "--preset", "tiny", "--agent", "random",
+            "--extractor", "lookup", "--seeds", "0", "1", "2", "3", "--jobs", "2", "--quiet",
+            "--set", "extractors.lookup.delay=3.0", "--out", str(tmp_path)]
+    proc = subprocess.Popen(args, env=plugin_env(plugin), cwd=REPO, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while len(workers) < 2:
+            assert time.monotonic() < deadline, "no pool workers appeared"
+            children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+            workers = [int(p) for p in children.read_text().split()] if children.exists() else []
+            time.sleep(0.1)
+        time.sleep(1.0)  # let them import and start their groups
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.monotonic() + 10
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers), "pool workers outlived the driver"
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
