@@ -105,6 +105,21 @@ def symbolic_features_batch(grids, rows, cols, batteries, max_battery):
     return out
 
 
+FEATURE_SIZES = np.array([len(f.values) for f in FEATURES], dtype=np.int64)
+_RADIX = np.concatenate([[1], np.cumprod(FEATURE_SIZES)[:-1]])
+
+
+def feature_codes(features: np.ndarray) -> np.ndarray:
+    """One integer per feature row (mixed radix): millions of states share a few thousand rows,
+    so whatever depends on the features alone can be computed once per distinct code."""
+    return (np.asarray(features, dtype=np.int64) * _RADIX).sum(axis=1)
+
+
+def decode_codes(codes: np.ndarray) -> np.ndarray:
+    """The inverse of ``feature_codes``: ``int64[N, N_FEATURES]``."""
+    return (np.asarray(codes, dtype=np.int64)[:, None] // _RADIX) % FEATURE_SIZES
+
+
 def describe(features: np.ndarray) -> dict[str, str]:
     """``{"up": "obstacle", ...}`` for one feature vector."""
     return {f.name: f.values[int(v)] for f, v in zip(FEATURES, features, strict=True)}

@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from dzenv.batch import StateBatch
-from dzenv.features import FEATURE_NAMES, FEATURES
+from dzenv.features import FEATURE_NAMES, FEATURES, decode_codes, feature_codes
 from dzenv.keys import pack_key
 
 NO_RULE = -1
@@ -125,27 +125,31 @@ class RuleSet:
 
     def which_rule(self, states: StateBatch) -> np.ndarray:
         """Index of the first rule that fires for each state, ``NO_RULE`` (-1) where none."""
-        keys = state_keys(states)
-        out = np.full(len(states), NO_RULE, dtype=np.int64)
-        if not len(states) or not self.rules:
-            return out
+        n_rules = len(self.rules)
+        first = np.full(len(states), n_rules, dtype=np.int64)  # n_rules: no rule fires
+        if not len(states) or not n_rules:
+            return np.full(len(states), NO_RULE, dtype=np.int64)
         exact = [i for i, r in enumerate(self.rules) if r.is_exact]
-        # All exact rules in one sorted lookup: twenty np.isin calls over millions of keys
-        # cost seconds each. The lowest rule index per key is the first rule that fires.
-        exact_first = _lookup(self._exact_index(exact), keys) if exact else None
-        features = None
-        for i, rule in enumerate(self.rules):
-            free = out == NO_RULE
-            if not free.any():
-                break
-            if rule.is_exact:
-                hit = free & (exact_first == i)
-            else:
-                if features is None:
-                    features = states.symbolic(self.max_battery)
-                hit = free & rule.fires(keys, features)
-            out[hit] = i
-        return out
+        if exact:
+            # All exact rules in one sorted lookup: twenty np.isin calls over millions of keys
+            # cost seconds each. The lowest rule index per key is the first rule that fires.
+            found = _lookup(self._exact_index(exact), state_keys(states))
+            first = np.where(found >= 0, found, first)
+        predicate = [i for i, r in enumerate(self.rules) if not r.is_exact]
+        if predicate:
+            # Predicate rules read the features alone, and millions of states share a few
+            # thousand feature rows: decide once per distinct row (RER keeps thousands of rules).
+            codes, row_of = np.unique(feature_codes(states.symbolic(self.max_battery)),
+                                      return_inverse=True)
+            rows = decode_codes(codes)
+            row_first = np.full(len(codes), n_rules, dtype=np.int64)
+            for i in predicate:
+                free = np.flatnonzero(row_first == n_rules)
+                if not free.size:
+                    break
+                row_first[free[self.rules[i].fires(None, rows[free])]] = i
+            first = np.minimum(first, row_first[row_of.ravel()])
+        return np.where(first == n_rules, NO_RULE, first)
 
     def _exact_index(self, exact: list[int]) -> tuple[np.ndarray, np.ndarray]:
         # Sorting millions of keys takes a second; a rule policy asks once per step, so the

@@ -17,14 +17,13 @@ import numpy as np
 from sklearn.tree import DecisionTreeClassifier
 
 from dzenv.batch import StateBatch
-from dzenv.features import FEATURES
+from dzenv.features import FEATURE_SIZES as _SIZES
+from dzenv.features import FEATURES, decode_codes, feature_codes
 from extractors.base import Experience, Extractor
 from extractors.experience import rollout, training_seeds
 from extractors.ruleset import Predicate, Rule, RuleSet
 
-_SIZES = np.array([len(f.values) for f in FEATURES], dtype=np.int64)
 _OFFSETS = np.concatenate([[0], np.cumsum(_SIZES)[:-1]])
-_RADIX = np.concatenate([[1], np.cumprod(_SIZES)[:-1]])
 N_COLUMNS = int(_SIZES.sum())
 COLUMNS = tuple((j, v) for j, f in enumerate(FEATURES) for v in range(len(f.values)))
 VIPER_OFFSET = 10_000       # VIPER's rollout layouts sit after collect_experience's
@@ -36,15 +35,6 @@ def one_hot(features: np.ndarray) -> np.ndarray:
     rows = np.arange(len(features))[:, None]
     out[rows, _OFFSETS[None, :] + features] = 1.0
     return out
-
-
-def feature_codes(features: np.ndarray) -> np.ndarray:
-    """One integer per feature row (mixed radix), to group identical rows."""
-    return (np.asarray(features, dtype=np.int64) * _RADIX).sum(axis=1)
-
-
-def decode_codes(codes: np.ndarray) -> np.ndarray:
-    return (np.asarray(codes, dtype=np.int64)[:, None] // _RADIX) % _SIZES
 
 
 def _aggregate(codes: np.ndarray, labels: np.ndarray, weights: np.ndarray):

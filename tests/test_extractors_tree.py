@@ -5,13 +5,12 @@ import pytest
 
 from agents.base import Agent
 from dzenv.config import EnvConfig
+from dzenv.features import decode_codes, feature_codes
 from extractors import make_extractor
 from extractors.experience import collect_experience
 from extractors.formats import to_json, to_readable
 from extractors.tree import (
     TreeExtractor,
-    decode_codes,
-    feature_codes,
     leaf_predicates,
     one_hot,
 )
