@@ -20,7 +20,14 @@ import numpy as np
 from numba import njit
 
 from dzenv.batch import StateBatch
-from dzenv.features import FEATURE_NAMES, FEATURES, decode_codes, feature_codes
+from dzenv.features import (
+    FEATURE_NAMES,
+    FEATURE_SIZES,
+    FEATURES,
+    N_FEATURES,
+    decode_codes,
+    feature_codes,
+)
 from dzenv.keys import pack_key
 
 NO_RULE = -1
@@ -141,13 +148,8 @@ class RuleSet:
             # thousand feature rows: decide once per distinct row (RER keeps thousands of rules).
             codes, row_of = np.unique(feature_codes(states.symbolic(self.max_battery)),
                                       return_inverse=True)
-            rows = decode_codes(codes)
-            row_first = np.full(len(codes), n_rules, dtype=np.int64)
-            for i in predicate:
-                free = np.flatnonzero(row_first == n_rules)
-                if not free.size:
-                    break
-                row_first[free[self.rules[i].fires(None, rows[free])]] = i
+            row_first = _first_predicate_rule(self._predicate_table(predicate),
+                                              decode_codes(codes), n_rules)
             first = np.minimum(first, row_first[row_of.ravel()])
         return np.where(first == n_rules, NO_RULE, first)
 
@@ -161,11 +163,43 @@ class RuleSet:
             self._index_cache = cached
         return cached[1]
 
+    def _predicate_table(self, predicate: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        # A rule policy asks once per step for a handful of states; looping over thousands of
+        # rules there costs more than the episode, so every conjunction is one boolean table.
+        signature = tuple((i, id(self.rules[i].predicates)) for i in predicate)
+        cached = getattr(self, "_table_cache", None)
+        if cached is None or cached[0] != signature:
+            allowed = np.ones((len(predicate), N_FEATURES, int(FEATURE_SIZES.max())), bool)
+            for k, i in enumerate(predicate):
+                for p in self.rules[i].predicates:
+                    f = _FEATURE_INDEX[p.feature]
+                    allowed[k, f, :] = False
+                    allowed[k, f, p.codes] = True
+            cached = (signature, (np.array(predicate, dtype=np.int64), allowed))
+            self._table_cache = cached
+        return cached[1]
+
     def predict(self, states: StateBatch) -> np.ndarray:
         """The action of the first rule that fires, ``NO_RULE`` (-1) where none fires."""
         idx = self.which_rule(states)
         actions = np.array([r.action for r in self.rules] + [NO_RULE], dtype=np.int64)
         return actions[idx]  # idx -1 picks the trailing NO_RULE
+
+
+def _first_predicate_rule(table, rows: np.ndarray, n_rules: int) -> np.ndarray:
+    """For each feature row, the first predicate rule that fires (its RuleSet index), or
+    ``n_rules``; ``table`` = (rule indices, allowed[rule, feature, value])."""
+    ids, allowed = table
+    out = np.full(len(rows), n_rules, dtype=np.int64)
+    chunk = max(1, (1 << 24) // max(len(ids), 1))  # bound the rules x rows table
+    for lo in range(0, len(rows), chunk):
+        block = rows[lo:lo + chunk]
+        fires = np.ones((len(ids), len(block)), dtype=bool)
+        for f in range(block.shape[1]):
+            fires &= allowed[:, f, block[:, f]]
+        hit = fires.any(axis=0)
+        out[lo:lo + chunk] = np.where(hit, ids[fires.argmax(axis=0)], n_rules)
+    return out
 
 
 def _exact_index(rules, exact) -> tuple[np.ndarray, np.ndarray]:
