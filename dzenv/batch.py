@@ -54,6 +54,16 @@ class StateBatch:
         )
 
     @classmethod
+    def from_maps(cls, maps, batteries) -> StateBatch:
+        """From map strings (``dzenv.layout.parse_map``), one battery each (or one for all)."""
+        from dzenv.layout import parse_map
+
+        parsed = [parse_map(m) for m in maps]
+        batteries = np.broadcast_to(np.asarray(batteries, dtype=np.int64), (len(parsed),))
+        return cls(np.array([g for g, _ in parsed], dtype=np.int8),
+                   [pos[0] for _, pos in parsed], [pos[1] for _, pos in parsed], batteries)
+
+    @classmethod
     def from_keys(cls, keys, n_rows: int, n_cols: int, n_battery: int) -> StateBatch:
         return cls(*unpack_keys(np.asarray(keys, dtype=np.int64), n_rows, n_cols, n_battery))
 

@@ -5,7 +5,6 @@ import pytest
 
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
-from dzenv.layout import parse_map
 from extractors import make_extractor
 from extractors.base import Experience
 from extractors.formats import to_json
@@ -21,14 +20,7 @@ Q = np.array([[-1, -5, -5, -5], [-1.2, -5, -5.1, -5], [-0.9, -5, -4.9, -5.2],
 
 
 def experience(layouts=LAYOUTS, q=Q, batteries=None) -> Experience:
-    grids, rows, cols = [], [], []
-    for lay in layouts:
-        g, (r, c) = parse_map(lay)
-        grids.append(g)
-        rows.append(r)
-        cols.append(c)
-    b = batteries if batteries is not None else [-1] * len(layouts)
-    states = StateBatch(np.array(grids), rows, cols, b)
+    states = StateBatch.from_maps(layouts, batteries if batteries is not None else -1)
     q = np.asarray(q, dtype=float)
     return Experience(CFG, states, q, np.argmax(q, axis=1),
                       teacher=lambda s: np.zeros((len(s), 4)), make_env=lambda: None)

@@ -144,13 +144,7 @@ def test_validity_is_fast_on_a_million_pairs():
 
 
 def batch_of(*layouts, battery=20):
-    grids, rows, cols = [], [], []
-    for lay in layouts:
-        g, (r, c) = parse_map(lay)
-        grids.append(g)
-        rows.append(r)
-        cols.append(c)
-    return StateBatch(np.array(grids), rows, cols, [battery] * len(layouts))
+    return StateBatch.from_maps(layouts, battery)
 
 
 def test_predicate_rules_use_the_first_firing_rule_and_distinct_states():
