@@ -86,7 +86,8 @@ def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 100
     """Play ``n_episodes`` held-out episodes with ``policy(StateBatch) -> int64[N]``.
 
     An action of -1 means "no action": ``fallback(StateBatch)`` chooses instead (default:
-    uniform random). Returns the float metrics listed in ``docs/CONTRACTS.md``.
+    uniform random). Returns floats: ``mean_return, rescue_rate, success_rate,
+    battery_death_rate, mean_length``, each with its ``std_*``, and ``n_episodes``.
     """
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) \
             or n_episodes < 1:
