@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from agents.rollout import rollout
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
@@ -47,40 +48,6 @@ def _check_actions(actions, n: int, who: str) -> np.ndarray:
     return actions.astype(np.int64)
 
 
-def _play_block(policy, fallback, env_config, seeds):
-    """Play one episode per seed in lockstep; returns (final infos, returns, start survivors)."""
-    envs = [DisasterZoneEnv(**env_config.kwargs()) for _ in seeds]
-    start = np.array([env.reset(seed=s)[1]["survivors_left"] for env, s in zip(envs, seeds,
-                                                                              strict=True)],
-                     dtype=float)
-    returns = np.zeros(len(seeds))
-    final = [None] * len(seeds)
-    active = np.arange(len(seeds))
-    while active.size:
-        states = [envs[i].get_state() for i in active]
-        batch = StateBatch(np.array([s.grid for s in states]),
-                           np.array([s.agent_pos[0] for s in states]),
-                           np.array([s.agent_pos[1] for s in states]),
-                           np.array([s.battery for s in states]))
-        actions = _check_actions(policy(batch), len(batch), "policy")
-        none = np.flatnonzero(actions < 0)
-        if none.size:
-            chosen = _check_actions(fallback(batch[none]), none.size, "fallback")
-            if (chosen < 0).any():
-                raise ValueError("fallback must choose an action 0..3 for every state")
-            actions[none] = chosen
-        still = []
-        for i, a in zip(active, actions, strict=True):
-            _, reward, terminated, truncated, info = envs[i].step(int(a))
-            returns[i] += reward
-            if terminated or truncated:
-                final[i] = info
-            else:
-                still.append(i)
-        active = np.array(still, dtype=np.int64)
-    return final, returns, start
-
-
 def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 1000,
                     seed: int = 0, fallback: Policy | None = None) -> dict:
     """Play ``n_episodes`` held-out episodes with ``policy(StateBatch) -> int64[N]``.
@@ -98,20 +65,25 @@ def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 100
     if n_episodes > _SEEDS_PER_EVAL:
         raise ValueError(f"n_episodes must be at most {_SEEDS_PER_EVAL}, got {n_episodes}")
     fallback = fallback or random_fallback(int(seed))
-    final, returns, start = [], [], []
-    # Blocks bound the memory of planners that cache a solution per layout (the oracle).
-    for lo in range(0, n_episodes, _BLOCK):
-        ids = range(lo, min(n_episodes, lo + _BLOCK))
-        f, r, s = _play_block(policy, fallback, env_config, [eval_seed(int(seed), i) for i in ids])
-        final += f
-        returns.append(r)
-        start.append(s)
-    returns, start = np.concatenate(returns), np.concatenate(start)
-    left = np.array([f["survivors_left"] for f in final], dtype=float)
-    rescue = (start - left) / start
-    success = (left == 0).astype(float)
-    death = np.array([f["battery"] <= 0 and f["survivors_left"] > 0 for f in final], float)
-    length = np.array([f["steps"] for f in final], dtype=float)
+
+    def act(states: StateBatch) -> np.ndarray:
+        actions = _check_actions(policy(states), len(states), "policy")
+        none = np.flatnonzero(actions < 0)
+        if none.size:
+            chosen = _check_actions(fallback(states[none]), none.size, "fallback")
+            if (chosen < 0).any():
+                raise ValueError("fallback must choose an action 0..3 for every state")
+            actions[none] = chosen
+        return actions
+
+    # Waves of _BLOCK episodes bound the memory of planners that cache a plan per layout.
+    ro = rollout(lambda: DisasterZoneEnv(**env_config.kwargs()),
+                 [eval_seed(int(seed), i) for i in range(n_episodes)], act, n_parallel=_BLOCK)
+    returns = ro.returns
+    rescue = ro.rescued / ro.survivors
+    success = ro.success.astype(float)
+    death = ((ro.final_battery <= 0) & ~ro.success).astype(float)
+    length = ro.lengths.astype(float)
     out = {}
     for name, values in (("return", returns), ("rescue_rate", rescue),
                          ("success_rate", success), ("battery_death_rate", death),

@@ -8,97 +8,19 @@ layouts every other part of the harness sees for those seeds.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-
 import numpy as np
 import pandas as pd
 
 import dzenv
 from agents.base import Agent
 from agents.evaluate import EVAL_SEED_BASE
+from agents.rollout import Policy, Rollout, rollout  # noqa: F401  (rollout: re-exported)
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from extractors.base import Experience, Transitions
 from extractors.ruleset import state_keys
 
 TRAIN_SEED_STRIDE = 100_000  # training layouts of run ``seed``: seed * stride + i
-Policy = Callable[[StateBatch], np.ndarray]
-
-
-@dataclass
-class Rollout:
-    """Every step of the episodes played: ``states[t] --actions[t], rewards[t]--> next_states[t]``;
-    per episode (in the order of ``seeds``): return, survivors rescued and at the start."""
-
-    states: StateBatch
-    next_states: StateBatch
-    actions: np.ndarray
-    rewards: np.ndarray
-    terminated: np.ndarray
-    episode: np.ndarray
-    returns: np.ndarray
-    rescued: np.ndarray
-    survivors: np.ndarray
-
-    @property
-    def success(self) -> np.ndarray:
-        return self.rescued == self.survivors
-
-
-def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy, *,
-            epsilon: float = 0.0, rng: np.random.Generator | None = None,
-            n_parallel: int = 64) -> Rollout:
-    """Play one episode per seed with ``policy(StateBatch) -> int64[N]`` (actions 0..3), taking
-    a uniformly random action instead with probability ``epsilon`` (drawn from ``rng``)."""
-    if not 0.0 <= epsilon <= 1.0:
-        raise ValueError(f"epsilon must lie in [0, 1], got {epsilon!r}")
-    rng = rng if rng is not None else np.random.default_rng(0)
-    seeds = [int(s) for s in seeds]
-    n_eps = len(seeds)
-    returns = np.zeros(n_eps)
-    rescued = np.zeros(n_eps, dtype=np.int64)
-    survivors = np.zeros(n_eps, dtype=np.int64)
-    obs_before, obs_after, acts, rews, terms, eps = [], [], [], [], [], []
-    envs = [make_env() for _ in range(min(n_parallel, n_eps))]
-    try:
-        for wave in range(0, n_eps, len(envs) or 1):
-            ids = list(range(wave, min(wave + len(envs), n_eps)))
-            obs = {}
-            for env, i in zip(envs, ids, strict=False):
-                obs[i], info = env.reset(seed=seeds[i])
-                survivors[i] = info["survivors_left"]
-            running = list(zip(envs, ids, strict=False))
-            while running:
-                batch = StateBatch.from_observations([obs[i] for _, i in running])
-                actions = np.asarray(policy(batch), dtype=np.int64)
-                if actions.shape != (len(running),) or actions.min() < 0 or actions.max() > 3:
-                    raise ValueError("policy must return one action 0..3 per state")
-                if epsilon > 0:
-                    explore = rng.random(len(running)) < epsilon
-                    actions = np.where(explore, rng.integers(0, 4, len(running)), actions)
-                still = []
-                for (env, i), a in zip(running, actions, strict=True):
-                    nxt, reward, terminated, truncated, info = env.step(int(a))
-                    obs_before.append(obs[i])
-                    obs_after.append(nxt)
-                    acts.append(int(a))
-                    rews.append(float(reward))
-                    terms.append(bool(terminated))
-                    eps.append(i)
-                    returns[i] += reward
-                    rescued[i] += int(info["rescued"])
-                    obs[i] = nxt
-                    if not (terminated or truncated):
-                        still.append((env, i))
-                running = still
-    finally:
-        for env in envs:
-            env.close()
-    return Rollout(StateBatch.from_observations(obs_before),
-                   StateBatch.from_observations(obs_after), np.array(acts, dtype=np.int64),
-                   np.array(rews), np.array(terms, dtype=bool),
-                   np.array(eps, dtype=np.int64), returns, rescued, survivors)
 
 
 def training_seeds(seed: int, n: int, offset: int = 0) -> list[int]:
