@@ -29,9 +29,6 @@ from agents.base import CURVE_COLUMNS, Agent, register_agent
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
 from dzenv.world import (
-    REWARD_MOVE,
-    REWARD_OBSTACLE,
-    REWARD_RESCUE,
     SURVIVOR,
     is_terminal,
     step_world,
@@ -40,14 +37,15 @@ from dzenv.world import (
 _CACHE_BYTES = 1024 * 2**20
 
 
-def big_constant(max_steps: int, max_battery: int, battery_cap: int) -> float:
+def big_constant(max_steps: int, max_battery: int, battery_cap: int, rewards) -> float:
     # One reward lies in [min(obstacle, move) - max_battery, rescue + battery_cap - max_battery].
-    spread = REWARD_RESCUE - min(REWARD_OBSTACLE, REWARD_MOVE) + battery_cap
+    move, obstacle, rescue = rewards
+    spread = max(rescue, move, obstacle) - min(obstacle, move, rescue) + battery_cap
     return float(10 ** math.ceil(math.log10(max_steps * spread + 1)))
 
 
 @njit(cache=True)
-def _transitions(grid, surv_rows, surv_cols, max_battery, battery_cap, thesis):
+def _transitions(grid, surv_rows, surv_cols, max_battery, battery_cap, thesis, rewards):
     """Tabulate ``step_world`` for every (cell, rescued mask, battery, action)."""
     n_rows, n_cols = grid.shape
     n_cells, k = n_rows * n_cols, surv_rows.size
@@ -67,7 +65,7 @@ def _transitions(grid, surv_rows, surv_cols, max_battery, battery_cap, thesis):
                 for a in range(4):
                     g = gm.copy()
                     r2, c2, b2, rew, _, resc = step_world(g, p // n_cols, p % n_cols, b, a,
-                                                          max_battery, thesis)
+                                                          max_battery, thesis, rewards)
                     m2 = m
                     if resc:
                         for j in range(k):
@@ -113,7 +111,8 @@ class _Plan:
         self.survivors = survivors  # tuple of (row, col)
         rows = np.array([s[0] for s in survivors], dtype=np.int64)
         cols = np.array([s[1] for s in survivors], dtype=np.int64)
-        self.t = _transitions(grid, rows, cols, cfg.max_battery, cfg.battery_cap, cfg.thesis)
+        self.t = _transitions(grid, rows, cols, cfg.max_battery, cfg.battery_cap, cfg.thesis,
+                                  cfg.rewards)
         self.v = _solve(*self.t, len(survivors), cfg.max_steps, big)
         self.big = big
         self.nbytes = self.v.nbytes + sum(a.nbytes for a in self.t)
@@ -142,7 +141,7 @@ class OracleAgent(Agent):
     def __init__(self, env_config, seed=0, **params):
         super().__init__(env_config, seed=seed, **params)
         cfg = env_config
-        self.big = big_constant(cfg.max_steps, cfg.max_battery, cfg.battery_cap)
+        self.big = big_constant(cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards)
         self._cache: OrderedDict[bytes, list[_Plan]] = OrderedDict()
         self._cache_bytes = 0
 

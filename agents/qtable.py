@@ -166,7 +166,7 @@ class QTableAgent(Agent):
                              f"held-out evaluation layouts), got {self.seed}")
         cfg, p = self.env_config, self.params
         budget = int(budget)
-        self._reserve(self._count + budget * cfg.max_steps)
+        self._reserve(self._count + budget * min(cfg.step_limit, 10_000))
         if cfg.layout is not None:
             grid, (row, col) = parse_map(cfg.layout)
         else:
@@ -181,7 +181,8 @@ class QTableAgent(Agent):
              self._epsilon) = fast.train(
                 self.rng, hi - lo, grid, row, col, cfg.layout is not None,
                 cfg.n_obstacles, cfg.n_survivors, cfg.n_chargers, cfg.max_battery,
-                cfg.max_steps, cfg.thesis, cfg.battery_cap, self.n_battery, self.faithful,
+                cfg.step_limit, cfg.thesis, cfg.rewards, cfg.corner, cfg.battery_cap,
+                self.n_battery, self.faithful,
                 float(p["alpha"]), float(p["gamma"]), self._epsilon, float(p["epsilon_decay"]),
                 float(p["epsilon_min"]), self._slots, self._keys, self._vals, self._count,
                 self._shift, *(a[lo:hi] for a in out))

@@ -122,7 +122,7 @@ def _max4(vals, idx):
 
 @njit(cache=True)
 def train(rng, n_episodes, fixed_grid, fixed_row, fixed_col, use_fixed,
-          n_obstacles, n_survivors, n_chargers, max_battery, max_steps, thesis,
+          n_obstacles, n_survivors, n_chargers, max_battery, max_steps, thesis, rewards, corner,
           battery_cap, n_battery, faithful, alpha, gamma, epsilon, epsilon_decay, epsilon_min,
           slots, keys, vals, count, shift, out_return, out_rescued, out_steps, out_battery):
     """Run ``n_episodes`` of epsilon-greedy Q-learning; curve rows go to the ``out_*`` arrays.
@@ -136,7 +136,7 @@ def train(rng, n_episodes, fixed_grid, fixed_row, fixed_col, use_fixed,
             row, col = fixed_row, fixed_col
         else:
             grid, row, col = sample_layout(rng, n_rows, n_cols, n_obstacles, n_survivors,
-                                           n_chargers)
+                                           n_chargers, corner)
         battery = max_battery
         steps = 0
         left = count_survivors(grid)
@@ -150,7 +150,7 @@ def train(rng, n_episodes, fixed_grid, fixed_row, fixed_col, use_fixed,
             else:
                 action = _argmax4(vals, idx)
             row, col, battery, reward, hit, rescued = step_world(
-                grid, row, col, battery, action, max_battery, thesis)
+                grid, row, col, battery, action, max_battery, thesis, rewards)
             steps += 1
             if rescued:
                 left -= 1

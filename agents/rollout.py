@@ -89,17 +89,20 @@ def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy
     rescued = np.zeros(n_eps, dtype=np.int64)
     survivors = np.zeros(n_eps, dtype=np.int64)
     obs_before, obs_after, acts, rews, terms, eps = [], [], [], [], [], []
+    steps_before = []
     envs = [make_env() for _ in range(min(n_parallel, n_eps))]
     try:
         for wave in range(0, n_eps, len(envs) or 1):
             ids = list(range(wave, min(wave + len(envs), n_eps)))
-            obs = {}
+            obs, taken = {}, {}
             for env, i in zip(envs, ids, strict=False):
                 obs[i], info = env.reset(seed=seeds[i])
                 survivors[i] = info["survivors_left"]
+                taken[i] = 0
             running = list(zip(envs, ids, strict=False))
             while running:
-                batch = StateBatch.from_observations([obs[i] for _, i in running])
+                batch = StateBatch.from_observations([obs[i] for _, i in running],
+                                                     [taken[i] for _, i in running])
                 actions = np.asarray(policy(batch), dtype=np.int64)
                 if actions.shape != (len(running),) or actions.min() < 0 or actions.max() > 3:
                     raise ValueError("policy must return one action 0..3 per state")
@@ -110,6 +113,7 @@ def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy
                 for (env, i), a in zip(running, actions, strict=True):
                     nxt, reward, terminated, truncated, info = env.step(int(a))
                     obs_before.append(obs[i])
+                    steps_before.append(taken[i])
                     obs_after.append(nxt)
                     acts.append(int(a))
                     rews.append(float(reward))
@@ -118,13 +122,16 @@ def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy
                     returns[i] += reward
                     rescued[i] += int(info["rescued"])
                     obs[i] = nxt
+                    taken[i] = info["steps"]
                     if not (terminated or truncated):
                         still.append((env, i))
                 running = still
     finally:
         for env in envs:
             env.close()
-    return Rollout(StateBatch.from_observations(obs_before),
-                   StateBatch.from_observations(obs_after), np.array(acts, dtype=np.int64),
+    steps_before = np.array(steps_before, dtype=np.int64)
+    return Rollout(StateBatch.from_observations(obs_before, steps_before),
+                   StateBatch.from_observations(obs_after, steps_before + 1),
+                   np.array(acts, dtype=np.int64),
                    np.array(rews), np.array(terms, dtype=bool),
                    np.array(eps, dtype=np.int64), returns, rescued, survivors)

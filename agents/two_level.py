@@ -113,7 +113,7 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
             grid, (row, col) = fixed[0].copy(), fixed[1]
         else:
             grid, row, col = sample_layout(rng, cfg.n_rows, cfg.n_cols, cfg.n_obstacles,
-                                           cfg.n_survivors, cfg.n_chargers)
+                                           cfg.n_survivors, cfg.n_chargers, cfg.corner)
         battery, steps, total = cfg.max_battery, 0, 0.0
         left = start = int(count_survivors(grid))
         key = agent.key_of(grid, row, col, battery)
@@ -126,12 +126,12 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
                 action, used_top = _choose(mode, tl, store, codes, qx, top_rng)
                 n_top += used_top
             row, col, battery, reward, _, rescued = step_world(
-                grid, row, col, battery, action, cfg.max_battery, cfg.thesis)
+                grid, row, col, battery, action, cfg.max_battery, cfg.thesis, cfg.rewards)
             steps += 1
             left -= int(rescued)
             total += reward
             terminated = bool(is_terminal(left, battery))
-            truncated = steps >= cfg.max_steps
+            truncated = steps >= cfg.step_limit
             key2 = agent.key_of(grid, row, col, min(battery, cap))
             qy = q.get(key2)
             # RER's TD test on the values before this step's update, as Sun's loop orders it.

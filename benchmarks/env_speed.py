@@ -34,7 +34,7 @@ def _gym_loop(env, n_steps: int, seed: int) -> float:
 
 @njit(cache=True)
 def fast_loop(rng, n_steps, n_rows, n_cols, n_obstacles, n_survivors, n_chargers,
-              max_battery, max_steps, thesis):
+              max_battery, max_steps, thesis, rewards):
     """The tabular learner's inner loop without the learning: returns (episodes, total reward)."""
     grid, row, col = sample_layout(rng, n_rows, n_cols, n_obstacles, n_survivors, n_chargers)
     battery, left, t = max_battery, n_survivors, 0
@@ -42,7 +42,7 @@ def fast_loop(rng, n_steps, n_rows, n_cols, n_obstacles, n_survivors, n_chargers
     for _ in range(n_steps):
         action = rng.integers(0, 4)
         row, col, battery, reward, _, rescued = step_world(grid, row, col, battery, action,
-                                                           max_battery, thesis)
+                                                           max_battery, thesis, rewards)
         total += reward
         left -= rescued
         t += 1
@@ -56,7 +56,7 @@ def fast_loop(rng, n_steps, n_rows, n_cols, n_obstacles, n_survivors, n_chargers
 
 def _fast(cfg: EnvConfig, n_steps: int, seed: int) -> float:
     args = (cfg.n_rows, cfg.n_cols, cfg.n_obstacles, cfg.n_survivors, cfg.n_chargers,
-            cfg.max_battery, cfg.max_steps, cfg.thesis)
+            cfg.max_battery, cfg.step_limit, cfg.thesis, cfg.rewards)
     fast_loop(np.random.default_rng(seed), 1000, *args)  # compile (or load the cache) first
     t0 = time.perf_counter()
     fast_loop(np.random.default_rng(seed), n_steps, *args)

@@ -13,16 +13,20 @@ from dzenv.wrappers import flat_encode, flat_size
 
 @dataclass
 class StateBatch:
-    """``grids[N,H,W]`` int8, ``rows[N]``, ``cols[N]``, ``batteries[N]`` (int64).
+    """``grids[N,H,W]`` int8, ``rows[N]``, ``cols[N]``, ``batteries[N]``, ``steps[N]`` (int64).
 
     A battery of -1 means unknown (states recovered from a key without battery, as the thesis's
-    Q-table); views then read it as ``max_battery``.
+    Q-table); views then read it as ``max_battery``. ``steps`` counts the steps taken in the
+    episode so far (the time left is ``max_steps - steps``); -1 means unknown (states from a
+    table, or made by hand), which planners read as the start of an episode. Every rollout
+    fills it.
     """
 
     grids: np.ndarray
     rows: np.ndarray
     cols: np.ndarray
     batteries: np.ndarray
+    steps: np.ndarray | None = None
 
     def __post_init__(self):
         self.grids = np.ascontiguousarray(self.grids, dtype=np.int8)
@@ -30,7 +34,10 @@ class StateBatch:
         self.cols = np.asarray(self.cols, dtype=np.int64)
         self.batteries = np.asarray(self.batteries, dtype=np.int64)
         n = len(self.grids)
-        if not (len(self.rows) == len(self.cols) == len(self.batteries) == n):
+        self.steps = (np.full(n, -1, dtype=np.int64) if self.steps is None
+                      else np.asarray(self.steps, dtype=np.int64))
+        if not (len(self.rows) == len(self.cols) == len(self.batteries) == len(self.steps)
+                == n):
             raise ValueError("StateBatch arrays must have the same length")
 
     def __len__(self) -> int:
@@ -38,11 +45,13 @@ class StateBatch:
 
     def __getitem__(self, idx) -> StateBatch:
         idx = np.atleast_1d(np.arange(len(self))[idx])
-        return StateBatch(self.grids[idx], self.rows[idx], self.cols[idx], self.batteries[idx])
+        return StateBatch(self.grids[idx], self.rows[idx], self.cols[idx], self.batteries[idx],
+                          self.steps[idx])
 
     @classmethod
-    def from_observations(cls, observations) -> StateBatch:
-        """From base-environment observations (dicts of grid, agent, battery)."""
+    def from_observations(cls, observations, steps=None) -> StateBatch:
+        """From base-environment observations (dicts of grid, agent, battery) and, where known,
+        the steps taken before each (``info["steps"]``)."""
         obs = list(observations)
         return cls(
             np.array([o["grid"] for o in obs], dtype=np.int8).reshape(
@@ -51,6 +60,7 @@ class StateBatch:
             np.array([int(o["agent"][0]) for o in obs], dtype=np.int64),
             np.array([int(o["agent"][1]) for o in obs], dtype=np.int64),
             np.array([int(o["battery"][0]) for o in obs], dtype=np.int64),
+            None if steps is None else np.asarray(steps, dtype=np.int64),
         )
 
     @classmethod
@@ -71,10 +81,14 @@ class StateBatch:
     def concat(cls, batches) -> StateBatch:
         batches = list(batches)
         return cls(*(np.concatenate([getattr(b, f) for b in batches])
-                     for f in ("grids", "rows", "cols", "batteries")))
+                     for f in ("grids", "rows", "cols", "batteries", "steps")))
 
     def known_batteries(self, max_battery: int) -> np.ndarray:
         return np.where(self.batteries < 0, max_battery, self.batteries)
+
+    def known_steps(self) -> np.ndarray:
+        """Steps taken, unknown (-1) read as 0: the start of an episode."""
+        return np.maximum(self.steps, 0)
 
     def observation(self, i: int) -> dict:
         """The base-environment observation of state ``i``."""

@@ -7,7 +7,22 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from dzenv.layout import parse_map
-from dzenv.world import CHARGE, CHARGER, OBSTACLE, RULE_SETS, SURVIVOR
+from dzenv.world import (
+    CHARGE,
+    CHARGER,
+    OBSTACLE,
+    REWARD_MOVE,
+    REWARD_OBSTACLE,
+    REWARD_RESCUE,
+    RULE_SETS,
+    START_MODES,
+    SURVIVOR,
+)
+
+# ``max_steps=None`` (no step limit) runs the compiled loops with this limit: never reached.
+NO_LIMIT = 2**62
+# The largest grid side a study may ask for: tabular keys and planners hold 4**cells values.
+MAX_SIZE = 32
 
 
 def _check_int(name: str, value, low: int) -> None:
@@ -24,9 +39,13 @@ class EnvConfig:
     n_survivors: int = 4
     n_chargers: int = 2
     max_battery: int = 20
-    max_steps: int = 100
+    max_steps: int | None = 100
     rules: str = "v1"
     layout: str | None = None
+    reward_move: float = REWARD_MOVE
+    reward_obstacle: float = REWARD_OBSTACLE
+    reward_rescue: float = REWARD_RESCUE
+    start: str = "random"
     # Derived from ``layout`` (or ``size``); not constructor arguments.
     n_rows: int = field(init=False)
     n_cols: int = field(init=False)
@@ -40,8 +59,23 @@ class EnvConfig:
                 object.__setattr__(self, name, int(value))
         if not isinstance(self.rules, str) or self.rules not in RULE_SETS:
             raise ValueError(f"rules must be one of {', '.join(RULE_SETS)}; got {self.rules!r}")
+        if not isinstance(self.start, str) or self.start not in START_MODES:
+            raise ValueError(f"start must be one of {', '.join(START_MODES)}; "
+                             f"got {self.start!r}")
+        for name in ("reward_move", "reward_obstacle", "reward_rescue"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+                    or not np.isfinite(value) or abs(value) > 1e6:
+                raise ValueError(f"{name} must be a finite number within +-1e6, got {value!r}")
+            object.__setattr__(self, name, float(value))
         _check_int("max_battery", self.max_battery, 1)
-        _check_int("max_steps", self.max_steps, 1)
+        if self.max_battery > 10_000:
+            raise ValueError(f"max_battery must be at most 10000, got {self.max_battery}")
+        if self.max_steps is not None:
+            _check_int("max_steps", self.max_steps, 1)
+            if self.max_steps > 1_000_000:
+                raise ValueError(f"max_steps must be at most 1000000 (or None for no limit), "
+                                 f"got {self.max_steps}")
         if self.layout is not None:
             grid, _ = parse_map(self.layout)
             set_ = object.__setattr__
@@ -52,8 +86,13 @@ class EnvConfig:
             set_(self, "n_chargers", int((grid == CHARGER).sum()))
             if self.n_survivors < 1:
                 raise ValueError("layout must hold at least one survivor 'S'")
+            if self.start == "corner":
+                raise ValueError("start='corner' applies to sampled layouts; a fixed layout "
+                                 "places the agent itself ('A')")
             return
         _check_int("size", self.size, 2)
+        if self.size > MAX_SIZE:
+            raise ValueError(f"size must be at most {MAX_SIZE}, got {self.size}")
         _check_int("n_obstacles", self.n_obstacles, 0)
         _check_int("n_survivors", self.n_survivors, 1)
         _check_int("n_chargers", self.n_chargers, 0)
@@ -72,9 +111,28 @@ class EnvConfig:
         return self.rules == "thesis"
 
     @property
+    def corner(self) -> bool:
+        return self.start == "corner"
+
+    @property
+    def step_limit(self) -> int:
+        """``max_steps`` as an integer for compiled loops (``NO_LIMIT`` without a limit)."""
+        return NO_LIMIT if self.max_steps is None else self.max_steps
+
+    @property
+    def rewards(self) -> tuple[float, float, float]:
+        """``(move, obstacle, rescue)``, as ``dzenv.world.step_world`` takes them."""
+        return (self.reward_move, self.reward_obstacle, self.reward_rescue)
+
+    @property
     def battery_cap(self) -> int:
-        """The highest battery an episode can reach (uncapped charging under thesis rules)."""
-        return self.max_battery + CHARGE * self.max_steps if self.thesis else self.max_battery
+        """The highest battery an episode can reach (uncapped charging under thesis rules;
+        without a step limit there, the largest battery an int32 holds)."""
+        if not self.thesis:
+            return self.max_battery
+        if self.max_steps is None:
+            return 2**31 - 1
+        return self.max_battery + CHARGE * self.max_steps
 
     def kwargs(self) -> dict:
         """Constructor arguments, ready for ``gymnasium.make`` or JSON."""

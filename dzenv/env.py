@@ -11,7 +11,15 @@ from gymnasium import spaces
 from dzenv.config import EnvConfig
 from dzenv.layout import format_grid, parse_map
 from dzenv.render import render_rgb
-from dzenv.world import count_survivors, is_terminal, sample_layout, step_world
+from dzenv.world import (
+    REWARD_MOVE,
+    REWARD_OBSTACLE,
+    REWARD_RESCUE,
+    count_survivors,
+    is_terminal,
+    sample_layout,
+    step_world,
+)
 
 
 @dataclass
@@ -44,9 +52,13 @@ class DisasterZoneEnv(gym.Env):
         n_survivors: int = 4,
         n_chargers: int = 2,
         max_battery: int = 20,
-        max_steps: int = 100,
+        max_steps: int | None = 100,
         rules: str = "v1",
         layout: str | None = None,
+        reward_move: float = REWARD_MOVE,
+        reward_obstacle: float = REWARD_OBSTACLE,
+        reward_rescue: float = REWARD_RESCUE,
+        start: str = "random",
         render_mode: str | None = None,
     ):
         self.config = EnvConfig(
@@ -58,6 +70,10 @@ class DisasterZoneEnv(gym.Env):
             max_steps=max_steps,
             rules=rules,
             layout=layout,
+            reward_move=reward_move,
+            reward_obstacle=reward_obstacle,
+            reward_rescue=reward_rescue,
+            start=start,
         )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -82,6 +98,11 @@ class DisasterZoneEnv(gym.Env):
         self._survivors_left = 0
 
     # --- state access, for validators and planners -------------------------------------
+    @property
+    def steps_taken(self) -> int:
+        """Steps since the last reset (views that show the time left read it)."""
+        return 0 if self._state is None else self._state.steps
+
     def get_state(self) -> DZState:
         if self._state is None:
             raise RuntimeError("call reset() before get_state()")
@@ -117,7 +138,7 @@ class DisasterZoneEnv(gym.Env):
         else:
             grid, r, c = sample_layout(
                 self.np_random, cfg.n_rows, cfg.n_cols,
-                cfg.n_obstacles, cfg.n_survivors, cfg.n_chargers,
+                cfg.n_obstacles, cfg.n_survivors, cfg.n_chargers, cfg.corner,
             )
         self.set_state(DZState(grid, (int(r), int(c)), cfg.max_battery, 0))
         return self._obs(), self._info(hit=False, rescued=False)
@@ -130,12 +151,12 @@ class DisasterZoneEnv(gym.Env):
         cfg, s = self.config, self._state
         r, c, battery, reward, hit, rescued = step_world(
             s.grid, s.agent_pos[0], s.agent_pos[1], s.battery, int(action),
-            cfg.max_battery, cfg.thesis,
+            cfg.max_battery, cfg.thesis, cfg.rewards,
         )
         s.agent_pos, s.battery, s.steps = (int(r), int(c)), int(battery), s.steps + 1
         self._survivors_left -= int(rescued)
         terminated = bool(is_terminal(self._survivors_left, s.battery))
-        truncated = s.steps >= cfg.max_steps
+        truncated = s.steps >= cfg.step_limit
         return self._obs(), float(reward), terminated, truncated, self._info(hit, rescued)
 
     def render(self):

@@ -3,7 +3,11 @@
 ``up``/``down``/``left``/``right``: what lies in that neighbouring cell (``wall`` off the grid);
 ``here``: the cell under the agent; ``survivor``/``charger``: the direction of the nearest one
 (Manhattan distance, ties to the first in row-major order; the longer axis names the direction,
-vertical on a tie); ``battery``: a level by fraction of ``max_battery``.
+vertical on a tie); ``battery``: a level by fraction of ``max_battery``;
+``survivor_path``/``charger_path``: the first move of a shortest path around obstacles to the
+nearest survivor / charger it can reach (breadth-first, neighbours tried Up, Down, Left, Right,
+so among equally short paths the first found wins; ``none`` when none can be reached, ``here``
+when the agent stands on one).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from dzenv.world import CHARGER, SURVIVOR
+from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
 
 CELL_LABELS = ("empty", "obstacle", "survivor", "charger", "wall")
 DIRECTION_LABELS = ("none", "here", "up", "down", "left", "right")
@@ -35,6 +39,8 @@ FEATURES = (
     Feature("survivor", DIRECTION_LABELS),
     Feature("charger", DIRECTION_LABELS),
     Feature("battery", BATTERY_LABELS),
+    Feature("survivor_path", DIRECTION_LABELS),
+    Feature("charger_path", DIRECTION_LABELS),
 )
 FEATURE_NAMES = tuple(f.name for f in FEATURES)
 N_FEATURES = len(FEATURES)
@@ -71,6 +77,41 @@ def _direction(grid, row, col, code):
 
 
 @njit(cache=True)
+def _path_direction(grid, row, col, code):
+    """First move (a ``DIRECTION_LABELS`` index) of a shortest obstacle-free path to a ``code``
+    cell, breadth-first from the agent's cell."""
+    n_rows, n_cols = grid.shape
+    if grid[row, col] == code:
+        return 1
+    n = n_rows * n_cols
+    first = np.full(n, -1, dtype=np.int64)
+    queue = np.empty(n, dtype=np.int64)
+    start = row * n_cols + col
+    first[start] = 4  # any value >= 0 marks it visited
+    queue[0] = start
+    head, tail = 0, 1
+    while head < tail:
+        cell = queue[head]
+        head += 1
+        r, c = cell // n_cols, cell % n_cols
+        for a in range(4):
+            r2 = r + (-1 if a == 0 else (1 if a == 1 else 0))
+            c2 = c + (-1 if a == 2 else (1 if a == 3 else 0))
+            if r2 < 0 or r2 >= n_rows or c2 < 0 or c2 >= n_cols:
+                continue
+            nxt = r2 * n_cols + c2
+            if first[nxt] >= 0 or grid[r2, c2] == OBSTACLE:
+                continue
+            move = a if cell == start else first[cell]
+            if grid[r2, c2] == code:
+                return 2 + move
+            first[nxt] = move
+            queue[tail] = nxt
+            tail += 1
+    return 0
+
+
+@njit(cache=True)
 def battery_level(battery, max_battery):
     if 4 * battery <= max_battery:
         return 0
@@ -92,6 +133,8 @@ def symbolic_features(grid, row, col, battery, max_battery):
     out[5] = _direction(grid, row, col, SURVIVOR)
     out[6] = _direction(grid, row, col, CHARGER)
     out[7] = battery_level(battery, max_battery)
+    out[8] = _path_direction(grid, row, col, SURVIVOR)
+    out[9] = _path_direction(grid, row, col, CHARGER)
     return out
 
 

@@ -20,21 +20,26 @@ UP, DOWN, LEFT, RIGHT = 0, 1, 2, 3
 ACTION_NAMES = ("Up", "Down", "Left", "Right")
 RULE_SETS = ("v1", "thesis")
 
+# The thesis's reward constants: the defaults of ``EnvConfig.reward_*``. Every rule function
+# takes the constants in force as ``rewards = (move, obstacle, rescue)``.
+REWARD_MOVE = -2.0
 REWARD_OBSTACLE = -3.0
 REWARD_RESCUE = 4.0
-REWARD_MOVE = -2.0
+DEFAULT_REWARDS = (REWARD_MOVE, REWARD_OBSTACLE, REWARD_RESCUE)
 CHARGE = 3
+START_MODES = ("random", "corner")
 
 _DROW = np.array([-1, 1, 0, 0], dtype=np.int64)
 _DCOL = np.array([0, 0, -1, 1], dtype=np.int64)
 
 
 @njit(cache=True)
-def step_world(grid, row, col, battery, action, max_battery, thesis):
+def step_world(grid, row, col, battery, action, max_battery, thesis, rewards):
     """Apply one action in place on ``grid``.
 
     Returns ``(row, col, battery, reward, hit_obstacle, rescued)``. ``thesis`` selects the
-    listing's behaviour: the agent walks onto obstacles and charging has no cap.
+    listing's behaviour: the agent walks onto obstacles and charging has no cap. ``rewards``
+    is ``(move, obstacle, rescue)``, the base reward of each kind of move.
     """
     n_rows, n_cols = grid.shape
     trow = row + _DROW[action]
@@ -46,16 +51,16 @@ def step_world(grid, row, col, battery, action, max_battery, thesis):
     hit = False
     rescued = False
     if cell == OBSTACLE:
-        reward = REWARD_OBSTACLE
+        reward = rewards[1]
         hit = True
         if not thesis:
             trow, tcol = row, col
     elif cell == SURVIVOR:
-        reward = REWARD_RESCUE
+        reward = rewards[2]
         grid[trow, tcol] = EMPTY
         rescued = True
     else:
-        reward = REWARD_MOVE
+        reward = rewards[0]
     if grid[trow, tcol] == CHARGER:
         battery = battery + CHARGE
         if not thesis and battery > max_battery:
@@ -72,18 +77,29 @@ def is_terminal(survivors_left, battery):
 
 
 @njit(cache=True)
-def sample_layout(rng, n_rows, n_cols, n_obstacles, n_survivors, n_chargers):
+def sample_layout(rng, n_rows, n_cols, n_obstacles, n_survivors, n_chargers, corner=False):
     """Distinct uniformly drawn cells for every element, then the agent on an empty one.
 
     A partial Fisher-Yates shuffle: the first cells drawn become obstacles, then survivors,
-    then chargers, then the agent's start. Returns ``(grid, row, col)``.
+    then chargers, then the agent's start. ``corner=True`` keeps the top-left cell (0, 0) for
+    the agent and draws the elements from the other cells (the start inferred for the thesis,
+    whose ``reset`` is not printed). Returns ``(grid, row, col)``.
     """
     n_cells = n_rows * n_cols
     cells = np.arange(n_cells)
     n_draw = n_obstacles + n_survivors + n_chargers + 1
-    for i in range(n_draw):
-        j = rng.integers(i, n_cells)
-        cells[i], cells[j] = cells[j], cells[i]
+    if corner:
+        # Cell 0 goes last, out of the draw; the elements come from cells 1..n-1.
+        cells[0], cells[n_cells - 1] = cells[n_cells - 1], cells[0]
+        n_draw -= 1
+        for i in range(n_draw):
+            j = rng.integers(i, n_cells - 1)
+            cells[i], cells[j] = cells[j], cells[i]
+        cells[n_draw], cells[n_cells - 1] = cells[n_cells - 1], cells[n_draw]
+    else:
+        for i in range(n_draw):
+            j = rng.integers(i, n_cells)
+            cells[i], cells[j] = cells[j], cells[i]
     grid = np.zeros((n_rows, n_cols), dtype=np.int8)
     k = 0
     for code, count in ((OBSTACLE, n_obstacles), (SURVIVOR, n_survivors), (CHARGER, n_chargers)):

@@ -25,7 +25,7 @@ from agents.evaluate import eval_seed, evaluate_agent, evaluate_policy
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.keys import unpack_key
-from dzenv.world import step_world
+from dzenv.world import DEFAULT_REWARDS, step_world
 from extractors.experience import rollout
 from extractors.formats import text_lines
 from extractors.ruleset import NO_RULE, RuleSet, state_keys
@@ -50,7 +50,7 @@ def _classify(keys, actions, n_rows, n_cols, max_battery, thesis, state_first):
         grid, row, col, _ = unpack_key(keys[i], n_rows, n_cols, 1)
         before = grid.copy()
         r, c, _b, _rew, hit, rescued = step_world(grid, row, col, max_battery, actions[i],
-                                                  max_battery, thesis)
+                                                  max_battery, thesis, DEFAULT_REWARDS)
         changed = r != row or c != col
         if not changed:
             for j in range(n_rows):

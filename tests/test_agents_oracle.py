@@ -8,7 +8,7 @@ import pytest
 from agents.oracle import OracleAgent
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
-from dzenv.world import SURVIVOR, step_world
+from dzenv.world import DEFAULT_REWARDS, SURVIVOR, step_world
 
 
 def brute_force(grid, pos, cfg):
@@ -25,7 +25,8 @@ def brute_force(grid, pos, cfg):
             outcomes = []
             for a in range(4):
                 g = grid.copy()
-                r2, c2, b2, rew, _, resc = step_world(g, r, c, b, a, max_battery, thesis)
+                r2, c2, b2, rew, _, resc = step_world(g, r, c, b, a, max_battery, thesis,
+                                                      DEFAULT_REWARDS)
                 n, ret = best(g, r2, c2, b2, steps + 1)
                 outcomes.append((n + int(resc), ret + rew))
             memo[key] = max(outcomes)

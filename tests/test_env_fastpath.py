@@ -12,7 +12,7 @@ import pytest
 from dzenv.env import DisasterZoneEnv
 from dzenv.features import symbolic_features
 from dzenv.keys import pack_key, unpack_key
-from dzenv.world import count_survivors, is_terminal, sample_layout, step_world
+from dzenv.world import DEFAULT_REWARDS, count_survivors, is_terminal, sample_layout, step_world
 
 N_CONFIGS = 60
 STEPS_PER_CONFIG = 200  # 60 * 200 * 2 rule sets = 24,000 steps over hundreds of layouts
@@ -47,8 +47,9 @@ def test_compiled_and_python_rules_agree(thesis):
                 left, t = n_surv, 0
                 n_layouts += 1
             a = int(meta.integers(4))
-            out_c = step_world(gc, rc, cc, bc, a, max_battery, thesis)
-            out_p = step_world.py_func(gp, rp, cp, bp, a, max_battery, thesis)
+            out_c = step_world(gc, rc, cc, bc, a, max_battery, thesis, DEFAULT_REWARDS)
+            out_p = step_world.py_func(gp, rp, cp, bp, a, max_battery, thesis,
+                                         DEFAULT_REWARDS)
             assert [int(v) for v in out_c[:3]] == [int(v) for v in out_p[:3]]
             assert float(out_c[3]) == float(out_p[3])
             assert bool(out_c[4]) == bool(out_p[4]) and bool(out_c[5]) == bool(out_p[5])
@@ -98,7 +99,7 @@ def test_env_equals_a_pure_python_replay(rules):
         for a in actions:
             obs, reward, terminated, truncated, info = env.step(int(a))
             r, c, battery, want_reward, hit, rescued = step_world.py_func(
-                grid, r, c, battery, int(a), 12, thesis)
+                grid, r, c, battery, int(a), 12, thesis, DEFAULT_REWARDS)
             left -= int(rescued)
             steps += 1
             assert np.array_equal(obs["grid"], grid)

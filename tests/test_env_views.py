@@ -22,7 +22,7 @@ def sym_env(layout, **kwargs):
 def test_symbolic_view_declares_names_and_labels():
     env = SymbolicObservation(DisasterZoneEnv())
     assert env.feature_names == ("up", "down", "left", "right", "here", "survivor", "charger",
-                                 "battery")
+                                 "battery", "survivor_path", "charger_path")
     assert len(env.value_labels) == len(env.feature_names)
     assert list(env.observation_space.nvec) == [len(v) for v in env.value_labels]
     for labels in env.value_labels[:4]:
@@ -40,7 +40,8 @@ def test_symbolic_features_by_hand():
     obs, _ = env.reset(seed=0)
     d = describe(obs)
     assert d == {"up": "obstacle", "down": "empty", "left": "survivor", "right": "charger",
-                 "here": "empty", "survivor": "left", "charger": "right", "battery": "high"}
+                 "here": "empty", "survivor": "left", "charger": "right", "battery": "high",
+                 "survivor_path": "left", "charger_path": "right"}
 
 
 def test_symbolic_walls_here_and_directions():

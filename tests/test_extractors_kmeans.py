@@ -5,6 +5,7 @@ import pytest
 
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.features import N_FEATURES
 from extractors import make_extractor
 from extractors.base import Experience
 from extractors.formats import to_json
@@ -103,7 +104,7 @@ def test_generalised_rules_fire_on_unseen_states():
 
 
 def test_shared_predicates_pick_the_fewest_values():
-    feats = np.zeros((10, 8), dtype=np.int64)
+    feats = np.zeros((10, N_FEATURES), dtype=np.int64)
     feats[:, 0] = [0] * 7 + [1] * 2 + [4]    # up: empty x7, obstacle x2, wall x1
     feats[:, 7] = 3
     preds = {p.feature: p.values for p in shared_predicates(feats, 0.9)}

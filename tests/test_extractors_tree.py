@@ -78,9 +78,10 @@ def test_leaf_paths_are_exact_leaf_membership(exp):
 
 
 def test_codes_round_trip():
-    feats = np.array([[4, 4, 4, 4, 3, 5, 5, 3], [0] * 8, [1, 2, 3, 0, 1, 2, 3, 1]])
+    feats = np.array([[4, 4, 4, 4, 3, 5, 5, 3, 5, 5], [0] * 10,
+                      [1, 2, 3, 0, 1, 2, 3, 1, 4, 2]])
     assert (decode_codes(feature_codes(feats)) == feats).all()
-    assert one_hot(feats).sum(axis=1).tolist() == [8, 8, 8]
+    assert one_hot(feats).sum(axis=1).tolist() == [10, 10, 10]
 
 
 def test_determinism(exp):

@@ -98,7 +98,7 @@ def test_readable_line_format():
 
 
 def test_order_rules():
-    full = (31, 31, 31, 31, 15, 63, 63, 15)
+    full = (31, 31, 31, 31, 15, 63, 63, 15, 63, 63)
     a = LearnedRule(0, full, pm=1.0, nm=1.0, ig=0.5)          # ratio 0.5
     b = LearnedRule(1, full, pm=8.0, nm=0.0, ig=0.1)          # ratio 0.9
     c = LearnedRule(2, full, pm=0.0, nm=2.0, ig=2.0)          # ratio 0.25
