@@ -360,6 +360,35 @@ def rule_text(rule: Rule) -> str:
             f"(support {int(rule.support)}, confidence {rule.confidence:.2f}{rer})")
 
 
-def to_readable(ruleset: RuleSet) -> str:
-    """One line per rule, in decision-list order (the first rule that fires decides)."""
-    return "".join(rule_text(r) + "\n" for r in ruleset.rules)
+def example_keys(rule: Rule, n: int) -> np.ndarray:
+    """Up to ``n`` of an exact rule's states, spread evenly over its sorted keys (so they are
+    the same on every run and not all from one corner of the key space)."""
+    if not rule.is_exact or not len(rule.states) or n <= 0:
+        return np.empty(0, dtype=np.int64)
+    idx = np.unique(np.linspace(0, len(rule.states) - 1, min(n, len(rule.states))).astype(int))
+    return rule.states[idx]
+
+
+def _examples_text(rule: Rule, n_rows: int, n_cols: int, n: int) -> str:
+    """A few example states drawn side by side under an exact rule, indented."""
+    keys = example_keys(rule, n)
+    if not len(keys):
+        return ""
+    blocks = [_grid_block(keys[i:i + 1], n_rows, n_cols).splitlines()[:n_rows]
+              for i in range(len(keys))]
+    more = len(rule.states) - len(keys)
+    head = f"    e.g. ({len(keys)} of {len(rule.states)}{'' if more else ', all'}):\n"
+    lines = ["      " + "   ".join(b[r] for b in blocks) for r in range(n_rows)]
+    return head + "\n".join(lines) + "\n"
+
+
+def to_readable(ruleset: RuleSet, examples: int = 3) -> str:
+    """One line per rule, in decision-list order (the first rule that fires decides). An
+    exact-state rule is followed by up to ``examples`` of its states drawn as grids (A the
+    agent), since "one of 1317 listed states" alone says nothing about them."""
+    out = []
+    for r in ruleset.rules:
+        out.append(rule_text(r) + "\n")
+        if r.is_exact:
+            out.append(_examples_text(r, ruleset.n_rows, ruleset.n_cols, examples))
+    return "".join(out)

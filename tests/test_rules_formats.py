@@ -208,8 +208,14 @@ def test_readable_text():
         "IF up = obstacle AND survivor = left THEN Left (support 1234, confidence 0.97)",
         "IF right in {empty, charger} THEN Up (support 5, confidence 0.33)",
         "IF state is one of 2 listed states THEN Right (support 2, confidence 0.50)",
+        "    e.g. (2 of 2, all):",
+        "      A .   . A",
+        "      . .   S C",
         "IF TRUE THEN Down (support 7, confidence 0.00)",
     ]
+    # Without examples, one line per rule; with one, an evenly spread pick is named "1 of 2".
+    assert len(to_readable(rs, examples=0).splitlines()) == 4
+    assert "    e.g. (1 of 2):" in to_readable(rs, examples=1).splitlines()
     assert rule_text(Rule(0, states=[1])).startswith("IF state is one of 1 listed state THEN")
     assert text_lines(rs) == 3 + 6 + 2 * 3
     assert json.loads(to_json(rs))["rules"][2]["states"] == rs.rules[2].states.tolist()
