@@ -64,7 +64,7 @@ def atomic_write(path: str | Path, chunks: Iterable[str]) -> Path:
 
 # --- thesis text: writing -------------------------------------------------------------------
 def _require_exact(ruleset: RuleSet) -> None:
-    for i, rule in enumerate(ruleset.rules):
+    for i, rule in enumerate(ruleset.body):
         if not rule.is_exact:
             raise ValueError(f"rule {i} has predicates: the thesis's text format lists exact "
                              "states only; use to_readable() or to_json() for predicate rules")
@@ -87,9 +87,10 @@ def _grid_block(keys: np.ndarray, n_rows: int, n_cols: int) -> str:
 
 
 def iter_thesis_text(ruleset: RuleSet, chunk_states: int = _CHUNK_STATES) -> Iterator[str]:
-    """The thesis text in chunks of at most ``chunk_states`` grids, for streaming."""
+    """The thesis text in chunks of at most ``chunk_states`` grids, for streaming. The format
+    has no way to say "any other state": a default rule is left out (JSON keeps it)."""
     _require_exact(ruleset)
-    for rule in ruleset.rules:
+    for rule in ruleset.body:
         yield "IF\n\n"
         for start in range(0, len(rule.states), chunk_states):
             yield _grid_block(rule.states[start : start + chunk_states],

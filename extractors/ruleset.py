@@ -9,6 +9,9 @@ A ``Rule`` maps a condition to an action. The condition is either
 
 A ``RuleSet`` is an ordered decision list: when several rules fire, the first one decides.
 (K-means rules over exact states never overlap, so order only matters for predicate rules.)
+Extractors end the list with a *default rule* (``IF TRUE THEN a``, marked ``stats["default"]``)
+fitted on the states no other rule covers (``with_default``), so a rule policy always decides by
+itself and never needs an outside fallback; ``RuleSet.body`` is the list without it.
 Formats (thesis text, JSON, readable text) live in ``extractors.formats``.
 """
 
@@ -101,6 +104,11 @@ class Rule:
         return self.states is not None
 
     @property
+    def is_default(self) -> bool:
+        """A fitted default rule: no condition, marked as such by ``with_default``."""
+        return not self.is_exact and not self.predicates and bool(self.stats.get("default"))
+
+    @property
     def n_conditions(self) -> int:
         """Predicates in a conjunction; for exact-state rules, the number of states."""
         return len(self.states) if self.is_exact else len(self.predicates)
@@ -125,6 +133,27 @@ class RuleSet:
 
     def __len__(self) -> int:
         return len(self.rules)
+
+    @property
+    def default(self) -> Rule | None:
+        """The trailing default rule, or None."""
+        return self.rules[-1] if self.rules and self.rules[-1].is_default else None
+
+    @property
+    def body(self) -> list[Rule]:
+        """The rules before the default rule (all of them when there is none)."""
+        return self.rules[:-1] if self.default is not None else list(self.rules)
+
+    @property
+    def exact_body(self) -> bool:
+        """Whether every rule but the default lists exact states (the thesis's text format)."""
+        return bool(self.body) and all(r.is_exact for r in self.body)
+
+    def decided_by_default(self, states: StateBatch) -> np.ndarray:
+        """Where the default rule, and no rule before it, decides."""
+        if self.default is None:
+            return np.zeros(len(states), dtype=bool)
+        return self.which_rule(states) == len(self.rules) - 1
 
     @property
     def n_conditions(self) -> int:
@@ -184,6 +213,29 @@ class RuleSet:
         idx = self.which_rule(states)
         actions = np.array([r.action for r in self.rules] + [NO_RULE], dtype=np.int64)
         return actions[idx]  # idx -1 picks the trailing NO_RULE
+
+
+def with_default(ruleset: RuleSet, states: StateBatch, actions: np.ndarray,
+                 weights: np.ndarray | None = None) -> RuleSet:
+    """``ruleset`` with its default rule (re)fitted: the most frequent of the agent's
+    ``actions`` (weighted by ``weights``) among the ``states`` that no other rule covers, or
+    among all of them when the rules cover every state. Support counts the uncovered states,
+    confidence is the share of them (by weight) whose action the default takes."""
+    body = RuleSet(ruleset.body, ruleset.n_rows, ruleset.n_cols, ruleset.max_battery,
+                   dict(ruleset.meta))
+    actions = np.asarray(actions, dtype=np.int64)
+    if len(actions) != len(states):
+        raise ValueError(f"{len(actions)} actions for {len(states)} states")
+    w = np.ones(len(actions)) if weights is None else np.asarray(weights, dtype=np.float64)
+    free = body.which_rule(states) == NO_RULE if len(body) else np.ones(len(states), bool)
+    pool = free if free.any() else np.ones(len(states), dtype=bool)
+    counts = np.bincount(actions[pool], weights=w[pool], minlength=4)
+    action = int(np.argmax(counts)) if counts.sum() > 0 else 0
+    rule = Rule(action, predicates=(), support=int(free.sum()),
+                confidence=float(counts[action] / counts.sum()) if counts.sum() > 0 else 0.0,
+                stats={"default": True, "fitted_on": "uncovered" if free.any() else "all"})
+    return RuleSet(body.rules + [rule], ruleset.n_rows, ruleset.n_cols, ruleset.max_battery,
+                   body.meta)
 
 
 def _first_predicate_rule(table, rows: np.ndarray, n_rules: int) -> np.ndarray:

@@ -63,3 +63,42 @@ def test_first_firing_rule_matches_the_definition():
     narrow = RuleSet([r for r in rules if r.is_exact], 4, 4, 20)
     assert (narrow.which_rule(states) == _naive_first(narrow.rules, states)).all()
     assert (narrow.which_rule(states) == NO_RULE).any()
+
+
+def test_with_default_fits_the_uncovered_majority_and_always_decides():
+    from extractors.formats import from_json, to_json, to_thesis_text
+    from extractors.ruleset import with_default
+
+    states = _states(5)
+    feats = states.symbolic(20)
+    up_wall = feats[:, 0] == FEATURES[0].values.index("wall")
+    actions = np.where(up_wall, 1, 2)  # the agent: Down under a wall, else Left
+    actions[np.flatnonzero(~up_wall)[:3]] = 3  # a little noise among the uncovered states
+    body = RuleSet([Rule(1, predicates=(Predicate("up", ("wall",)),))], 4, 4, 20)
+    rs = with_default(body, states, actions)
+    assert len(rs) == 2 and rs.default is rs.rules[-1] and rs.body == body.rules
+    assert rs.default.action == 2 and rs.default.support == int((~up_wall).sum())
+    assert rs.default.confidence == float(((actions == 2) & ~up_wall).sum() / (~up_wall).sum())
+    pred = rs.predict(states)
+    assert (pred != NO_RULE).all() and (pred == np.where(up_wall, 1, 2)).all()
+    assert (rs.decided_by_default(states) == ~up_wall).all()
+    # Refitting replaces the default instead of stacking a second one.
+    again = with_default(rs, states, np.full(len(states), 0))
+    assert len(again) == 2 and again.default.action == 0
+    # JSON keeps the default; the thesis text (exact states only) leaves it out.
+    assert from_json(to_json(rs)).default.action == 2
+    exact = with_default(RuleSet([Rule(3, states=states.keys(1)[:2])], 4, 4, 20), states,
+                         actions)
+    assert exact.exact_body and to_thesis_text(exact).count("THEN") == 1
+
+
+def test_with_default_on_full_coverage_fits_all_states():
+    from extractors.ruleset import with_default
+
+    states = _states(2)
+    rs = with_default(RuleSet([Rule(0, predicates=())], 4, 4, 20), states,
+                      np.full(len(states), 3))
+    # An unmarked always-firing rule is not a default: the fitted default sits behind it.
+    assert rs.default.support == 0 and rs.default.action == 3
+    assert rs.default.stats["fitted_on"] == "all"
+    assert not rs.decided_by_default(states).any()
