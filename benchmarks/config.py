@@ -80,8 +80,6 @@ def parse_value(text: str):
         value = json.loads(stripped)
     except json.JSONDecodeError:
         return text
-    if isinstance(value, dict):
-        raise HarnessError(f"--set value {text!r}: tables are not parameter values")
     return value
 
 
@@ -127,6 +125,8 @@ def check_value(where: str, value, default):
     elif isinstance(default, str):
         # String parameters are often modes next to booleans ("auto" | true | false).
         ok = isinstance(value, (str, bool))
+    elif isinstance(default, dict):
+        ok = isinstance(value, dict)
     elif isinstance(default, (list, tuple)):
         ok = isinstance(value, (list, tuple))
         value = type(default)(value) if ok else value
@@ -179,7 +179,7 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
     from extractors import extractor_class
 
     raw = apply_overrides(get_preset(preset_name, presets_path), overrides)
-    env = check_params("env", raw.get("env", {}), env_defaults())
+    env = check_params("env", _no_limit(raw.get("env", {})), env_defaults())
     try:
         EnvConfig(**env)
     except ValueError as exc:
@@ -199,6 +199,7 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
         if budget < 1:
             raise HarnessError(f"agents.{name}.budget must be positive, got {budget}")
         params = check_params(f"agents.{name}", section, cls.defaults)
+        check_agent(name, cls, env, params)
         if name in agent_names:
             agents[name] = {"budget": budget, "budget_unit": cls.budget_unit, "params": params}
 
@@ -208,15 +209,107 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
         cls = extractor_class(name)
         params = check_params(f"extractors.{name}", extractor_sections.get(name, {}),
                               cls.defaults)
+        _construct(f"extractors.{name}", lambda: cls(**params))  # noqa: B023 (called now)
         if name in extractor_names:
             extractors[name] = params
 
     lib = _library_defaults()
-    return StudyConfig(
-        preset=preset_name, env=env, agents=agents, extractors=extractors,
-        experience=check_params("experience", raw.get("experience", {}), lib["experience"]),
-        validator=check_params("validator", raw.get("validator", {}), lib["validator"]),
-    )
+    experience = check_counts("experience", check_params(
+        "experience", raw.get("experience", {}), lib["experience"]))
+    validator = check_counts("validator", check_params(
+        "validator", raw.get("validator", {}), lib["validator"]))
+    from extractors.validator import RuleValidator
+
+    _construct("validator", lambda: RuleValidator(EnvConfig(**env), **validator))
+    check_memory(EnvConfig(**env), experience, validator)
+    return StudyConfig(preset=preset_name, env=env, agents=agents, extractors=extractors,
+                       experience=experience, validator=validator)
+
+
+# --- dry checks: construct what the study will build, before anything trains ----------------
+_BIG_INT = re.compile(r"\d{16,}")
+
+
+def readable(message: str) -> str:
+    """A message with any huge integer written as ``~3.0e617``: a state count of a 32x32 grid
+    has hundreds of digits and would drown the line it explains."""
+    return _BIG_INT.sub(lambda m: f"~{m.group()[0]}.{m.group()[1]}e{len(m.group()) - 1}",
+                        message)
+
+
+def _construct(where: str, build):
+    """``build()``, with any ValueError or TypeError turned into a one-line HarnessError."""
+    try:
+        return build()
+    except (ValueError, TypeError, OverflowError) as exc:
+        text = readable(str(exc)).splitlines()[0] if str(exc) else type(exc).__name__
+        raise HarnessError(f"{where}: {text[:300]}") from exc
+
+
+def check_agent(name: str, cls, env: dict, params: dict) -> None:
+    """Build the agent as a cell would (constructors store and check parameters, never
+    train), so a bad value fails now rather than after hours of training."""
+    from dzenv.config import EnvConfig
+
+    agent = _construct(f"agents.{name}", lambda: cls(EnvConfig(**env), seed=0, **params))
+    if "two_level" in cls.defaults:  # a nested table the constructor leaves to the learner
+        from agents.two_level import two_level_params
+
+        _construct(f"agents.{name}.two_level", lambda: two_level_params(agent))
+
+
+# Rolled-out states a cell may hold at once (experience and held-out states), in bytes: each
+# state is its grid (one byte per cell) and five int64s, and experience keeps next states too.
+MAX_STATE_BYTES = 4 * 2**30
+
+
+def check_memory(cfg, experience: dict, validator: dict) -> None:
+    """Refuse, before anything runs, settings whose rollouts could not fit in memory: a
+    32x32 grid with a million-step limit would need hundreds of GB of states."""
+    from agents.rollout import episode_cap
+    from extractors.experience import collect_experience
+    from extractors.validator import RuleValidator
+
+    per_state = cfg.n_rows * cfg.n_cols + 5 * 8
+    for section, params, fn, copies in (
+            ("experience", experience, collect_experience, 2),
+            ("validator", validator, RuleValidator.__init__, 1)):
+        full = {**signature_defaults(fn), **params}
+        episodes = int(full.get("n_heldout_episodes", full.get("n_episodes", 0)) or 0)
+        cap = episode_cap(cfg, full.get("max_episode_steps"))
+        need = episodes * cap * per_state * copies
+        if need > MAX_STATE_BYTES:
+            raise HarnessError(
+                f"{section}: {episodes:,} episodes of up to {cap:,} steps on a "
+                f"{cfg.n_rows}x{cfg.n_cols} grid may hold {need / 2**30:,.1f} GiB of states "
+                f"(limit {MAX_STATE_BYTES / 2**30:.0f} GiB); lower {section}.n_*episodes, "
+                f"env.max_steps or {section}.max_episode_steps")
+
+
+def check_counts(section: str, params: dict) -> dict:
+    """Naming conventions of the experience and validator keywords: ``n_*`` counts are
+    positive integers, ``*epsilon*`` rates lie in [0, 1], ``max_*`` limits are positive
+    integers or null. New keywords that follow them are checked with no change here."""
+    for key, value in params.items():
+        where = f"{section}.{key}"
+        if key.startswith("n_") and isinstance(value, int) and value < 1:
+            raise HarnessError(f"{where} must be at least 1, got {value}")
+        if "epsilon" in key and isinstance(value, float) and not 0.0 <= value <= 1.0:
+            raise HarnessError(f"{where} must lie in [0, 1], got {value}")
+        if key.startswith("max_") and isinstance(value, int) and value < 1:
+            raise HarnessError(f"{where} must be a positive integer or null, got {value}")
+    return params
+
+
+def _no_limit(env: dict) -> dict:
+    """TOML has no null: ``max_steps = "none"`` in a preset means no step limit (None)."""
+    steps = env.get("max_steps")
+    if isinstance(steps, str):
+        if steps.strip().lower() not in ("none", "null"):
+            raise HarnessError(f"env.max_steps: expected a positive integer or \"none\" (no "
+                               f"step limit), got {steps!r}")
+        env = {**env, "max_steps": None}
+    return env
 
 
 def _overridden(overrides: list[str], section: str) -> set[str]:

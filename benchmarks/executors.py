@@ -2,21 +2,25 @@
 
 Each executor takes the group specs of ``benchmarks.study.group_specs`` and yields
 ``(spec, result)`` as groups finish, in any order; a worker that dies yields a failure record
-for its cells instead of stopping the study.
+for its own cells instead of stopping the study.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.connection
 import os
+import socket
+import sys
+import threading
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from benchmarks.config import HarnessError
 from benchmarks.study import agent_relpath, commit_packed, pack, run_group, worker_failure
 
 RAY_INSTALL_HINT = "pip install -e '.[ray]' (or pip install 'ray[default]>=2.9')"
+RAY_TIMEOUT = 30.0  # seconds to reach a Ray cluster before giving up (--ray-timeout)
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -48,9 +52,27 @@ def init_worker() -> None:
     torch.set_num_threads(1)
 
 
+def _child(spec: dict, out: str, conn, parent: int) -> None:
+    """One group in its own process; the result goes back through ``conn``."""
+    import signal
+
+    # Ctrl-C reaches the whole process group; the driver ends its children itself.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    init_local_worker(parent)
+    try:
+        result = run_group(spec, out)
+    except Exception as exc:  # outside any cell (e.g. the disk): the group fails
+        result = worker_failure(spec, Path(out), f"{type(exc).__name__}: {exc}")
+    conn.send(result)
+    conn.close()
+
+
 class LocalExecutor:
-    """``jobs == 1`` runs groups here, in order (training progress bars work);
-    more runs them in fresh ``spawn`` processes, safe next to numba and torch state."""
+    """``jobs == 1`` runs groups here, in order (training progress bars work); more runs
+    each group in a fresh ``spawn`` process of its own (safe next to numba and torch state),
+    ``jobs`` at a time. A process that dies (a crash, the OOM killer, ``kill -9``) fails
+    only its own group's cells; the others go on. Each worker's training bar has its own
+    line (``TQDM_POSITION``)."""
 
     def __init__(self, jobs: int = 1):
         if jobs < 1:
@@ -63,20 +85,50 @@ class LocalExecutor:
             for spec in specs:
                 yield spec, run_group(spec, str(out))
             return
-        pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(specs)),
-                                   mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=init_local_worker, initargs=(os.getpid(),))
+        ctx = multiprocessing.get_context("spawn")
+        queue, running, free = list(specs), {}, list(range(min(self.jobs, len(specs))))
         try:
-            futures = {pool.submit(run_group, spec, str(out)): spec for spec in specs}
-            for future in as_completed(futures):
-                spec = futures[future]
-                try:
-                    result = future.result()
-                except Exception as exc:  # BrokenProcessPool: a worker crashed or was killed
-                    result = worker_failure(spec, out, f"{type(exc).__name__}: {exc}")
-                yield spec, result
+            while queue or running:
+                while queue and free:
+                    spec, slot = queue.pop(0), free.pop(0)
+                    recv, send = ctx.Pipe(duplex=False)
+                    proc = ctx.Process(target=_child, args=(spec, str(out), send, os.getpid()),
+                                       name=f"dzrules-{spec['agent']}-seed{spec['seed']}")
+                    old = os.environ.get("TQDM_POSITION")
+                    os.environ["TQDM_POSITION"] = str(slot + 1)  # the child's copy only
+                    try:
+                        proc.start()
+                    finally:
+                        _restore("TQDM_POSITION", old)
+                    send.close()  # so that the child's exit reads as EOF here
+                    running[recv] = (proc, spec, slot)
+                for recv in multiprocessing.connection.wait(list(running)):
+                    proc, spec, slot = running.pop(recv)
+                    try:
+                        result = recv.recv()
+                    except (EOFError, OSError):
+                        result = None
+                    recv.close()
+                    proc.join()
+                    if result is None:
+                        result = worker_failure(
+                            spec, out, f"WorkerDied: the worker process {proc.pid} of "
+                            f"{spec['agent']} seed {spec['seed']} ended with exit code "
+                            f"{proc.exitcode} before finishing")
+                    free.append(slot)
+                    yield spec, result
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            for proc, _spec, _slot in running.values():  # interrupted: end what still runs
+                proc.terminate()
+            for proc, _spec, _slot in running.values():
+                proc.join(timeout=10)
+
+
+def _restore(name: str, value: str | None) -> None:
+    if value is None:
+        os.environ.pop(name, None)
+    else:
+        os.environ[name] = value
 
 
 def _ray_task(spec: dict) -> dict:
@@ -88,23 +140,74 @@ class RayExecutor:
     """Each (agent, seed) group is one Ray task of one CPU. Workers need no shared disk: the
     driver ships a trained agent in, and writes the finished folders that come back."""
 
-    def __init__(self, address: str | None = None, quiet: bool = False):
+    def __init__(self, address: str | None = None, quiet: bool = False,
+                 timeout: float = RAY_TIMEOUT):
         try:
             import ray
         except ImportError as exc:
             raise HarnessError(f"--executor ray needs Ray, which is not installed: "
                                f"{RAY_INSTALL_HINT}") from exc
-        self.ray, self.address, self.quiet = ray, address, quiet
+        if not timeout > 0:
+            raise HarnessError(f"--ray-timeout must be a positive number of seconds, "
+                               f"got {timeout}")
+        self.ray, self.address, self.quiet, self.timeout = ray, address, quiet, timeout
+        self._where = f"the Ray cluster at {address!r}"
+        self._hint = (f"(waited up to {timeout:g} s; start one with `ray start --head`, "
+                      "check --ray-address, or raise --ray-timeout)")
+        self.probe()
+
+    def probe(self) -> None:
+        """An explicit ``host:port`` must accept a connection within ``timeout``: checked
+        with the rest of the input, before the study folder is touched."""
+        address = _host_port(self.address)
+        if not address:
+            return
+        try:
+            with socket.create_connection(address, timeout=self.timeout) as sock:
+                sock.settimeout(self.timeout)
+                # Ray's GCS and Ray Client speak gRPC: an HTTP/2 server answers the client
+                # preface with a SETTINGS frame (type 4). Anything else is not Ray, and
+                # ray.init would wait on it for many minutes.
+                sock.sendall(_H2_PREFACE)
+                head = _read(sock, 9)
+        except OSError as exc:
+            raise HarnessError(f"cannot reach {self._where}: {exc.strerror or exc} "
+                               f"{self._hint}") from exc
+        if len(head) < 9 or head[3] != 4:
+            raise HarnessError(f"{self._where} does not answer as a Ray cluster (no gRPC "
+                               f"reply) {self._hint}")
+
+    def connect(self) -> None:
+        """``ray.init``, failing within ``timeout`` seconds with one line (Ray itself retries
+        an unreachable address for many minutes)."""
+        where, hint = self._where, self._hint
+        # Ray blocks in C++ on an address that accepts but never completes its handshake,
+        # where no Python exception can reach it: a watchdog ends the process instead (one
+        # line, exit 2; nothing has run yet). Starting a local Ray (no address) may take
+        # longer on a loaded machine and gets no deadline.
+        watchdog = None
+        if self.address:
+            def give_up():
+                print(f"error: {where} did not answer {hint}", file=sys.stderr, flush=True)
+                os._exit(2)
+
+            watchdog = threading.Timer(self.timeout, give_up)
+            watchdog.daemon = True
+            watchdog.start()
+        try:
+            self.ray.init(address=self.address, log_to_driver=not self.quiet)
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            text = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+            raise HarnessError(f"cannot reach {where}: {text} {hint}") from exc
+        finally:
+            if watchdog is not None:
+                watchdog.cancel()
 
     def run(self, specs: Iterable[dict], out: Path) -> Iterator[tuple[dict, dict]]:
         ray = self.ray
         owns = not ray.is_initialized()
         if owns:
-            try:
-                ray.init(address=self.address, log_to_driver=not self.quiet)
-            except (ConnectionError, ValueError, RuntimeError) as exc:
-                raise HarnessError(f"cannot reach the Ray cluster at {self.address!r}: "
-                                   f"{exc}") from exc
+            self.connect()
         try:
             task = ray.remote(num_cpus=1)(_ray_task)
             pending = {task.remote(self._with_agent(spec, out)): spec for spec in specs}
@@ -130,10 +233,34 @@ class RayExecutor:
         return spec
 
 
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def _read(sock: socket.socket, n: int) -> bytes:
+    data = b""
+    while len(data) < n:
+        chunk = sock.recv(n - len(data))
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
+def _host_port(address: str | None) -> tuple[str, int] | None:
+    """``(host, port)`` of an explicit address (``host:port`` or ``ray://host:port``);
+    None for ``auto``, none, or anything else Ray resolves itself."""
+    if not address or address == "auto":
+        return None
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return None
+    return host.strip("[]"), int(port)
+
+
 def make_executor(name: str, jobs: int = 1, ray_address: str | None = None,
-                  quiet: bool = False):
+                  quiet: bool = False, ray_timeout: float = RAY_TIMEOUT):
     if name == "local":
         return LocalExecutor(jobs)
     if name == "ray":
-        return RayExecutor(ray_address, quiet=quiet)
+        return RayExecutor(ray_address, quiet=quiet, timeout=ray_timeout)
     raise HarnessError(f"unknown executor {name!r}; allowed: local, ray")

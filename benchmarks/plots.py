@@ -5,12 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from benchmarks.report import MIN_SEEDS_FOR_CI  # noqa: E402
 from benchmarks.study import Cell, agent_relpath  # noqa: E402
 
 MAX_POINTS = 400
@@ -27,17 +29,27 @@ def smooth_curve(values: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.n
 
 
 def curve_band(curves: list[np.ndarray], n_boot: int = 500, seed: int = 0):
-    """Mean over seeds and a 95% bootstrap band (seeds resampled), on the common length."""
+    """Mean over seeds and a band on the common length: the 95% bootstrap band (seeds
+    resampled) with at least ``MIN_SEEDS_FOR_CI`` seeds, else the [min, max] range (a
+    bootstrap over 2-4 seeds is that range anyway, and would claim more than it shows)."""
     length = min(len(c) for c in curves)
     stacked = np.stack([c[:length] for c in curves])
     mean = stacked.mean(axis=0)
     if len(curves) < 2:
         return mean, mean, mean
+    if len(curves) < MIN_SEEDS_FOR_CI:
+        return mean, stacked.min(axis=0), stacked.max(axis=0)
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(curves), size=(n_boot, len(curves)))
     boots = stacked[idx].mean(axis=1)
     low, high = np.quantile(boots, [0.025, 0.975], axis=0)
     return mean, low, high
+
+
+def band_label(n: int) -> str:
+    if n >= MIN_SEEDS_FOR_CI:
+        return f"95% bootstrap band, {n} seeds"
+    return f"min-max over {n} seeds" if n > 1 else "1 seed"
 
 
 def learning_curves(out: Path, cells: list[Cell], path: Path) -> Path | None:
@@ -47,8 +59,11 @@ def learning_curves(out: Path, cells: list[Cell], path: Path) -> Path | None:
         curve_path = out / agent_relpath(preset, agent, seed) / "curve.csv"
         if not curve_path.is_file():
             continue
-        curve = pd.read_csv(curve_path)
-        if curve.empty:
+        try:
+            curve = pd.read_csv(curve_path)
+        except (OSError, ValueError):  # a damaged curve is left out of the figure
+            continue
+        if curve.empty or "return" not in curve:
             continue
         x, y = smooth_curve(curve["return"].to_numpy())
         key = (preset, agent)
@@ -57,17 +72,23 @@ def learning_curves(out: Path, cells: list[Cell], path: Path) -> Path | None:
             x_for[key] = x
     if not groups:
         return None
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.4), squeeze=False)
-    for ax, (key, curves) in zip(axes[0], groups.items(), strict=True):
+    n = len(groups)
+    n_cols = min(n, 4)
+    n_rows = -(-n // n_cols)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(max(6.0, 3.8 * n_cols), 3.2 * n_rows + 0.6),
+                             squeeze=False)
+    for ax, (key, curves) in zip(axes.flat, groups.items(), strict=False):
         mean, low, high = curve_band(curves)
         x = x_for[key][:len(mean)] + 1
-        ax.plot(x, mean, lw=1.5)
-        ax.fill_between(x, low, high, alpha=0.25, lw=0)
-        ax.set_title(f"{key[1]} ({len(curves)} seed{'s' * (len(curves) > 1)})")
+        ax.plot(x, mean, lw=1.5, color="#1f77b4")
+        ax.fill_between(x, low, high, alpha=0.25, lw=0, color="#1f77b4")
+        ax.set_title(f"{key[1]} ({band_label(len(curves))})", fontsize=9)
         ax.set_xlabel("episode")
         ax.set_ylabel("return (moving mean)")
         ax.grid(alpha=0.3)
-    fig.suptitle("Learning curves: mean over seeds, 95% bootstrap band")
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    fig.suptitle("Learning curves (mean over seeds)", fontsize=11)
     return _save(fig, path)
 
 
@@ -79,14 +100,16 @@ def validity_bars(summary: pd.DataFrame, path: Path) -> Path | None:
         return None
     means = ok.groupby(["agent", "extractor"])[cols].mean()
     labels = [f"{a}\n{e}" for a, e in means.index]
-    fig, ax = plt.subplots(figsize=(max(4, 1.1 * len(labels) + 2), 3.8))
+    fig, ax = plt.subplots(figsize=(min(max(4, 0.9 * len(labels) + 2), 24), 4.2))
     bottom = np.zeros(len(means))
     for col, color in zip(cols, ["#4c9f70", "#d1495b", "#a0a0a0"], strict=True):
         ax.bar(labels, means[col], bottom=bottom, label=col.replace("_pct", ""), color=color)
         bottom += means[col].to_numpy()
     ax.set_ylabel("% of (rule, state) pairs")
     ax.set_title("Rule validity (mean over seeds)")
-    ax.legend(loc="upper right", fontsize=8)
+    if len(labels) > 8:
+        ax.tick_params(axis="x", labelsize=7, labelrotation=90)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
     return _save(fig, path)
 
 
@@ -108,24 +131,58 @@ def heatmap(summary: pd.DataFrame, metric: str, path: Path, title: str) -> Path 
 
 
 def rules_vs_fidelity(summary: pd.DataFrame, path: Path) -> Path | None:
+    """Small multiples: one panel per agent, one distinct colour and marker per extractor
+    (shared by every panel) and one legend outside the axes, readable with 25+ pairs."""
     ok = summary[summary.status == "ok"]
     if ok.empty or not {"n_rules", "fidelity"} <= set(ok.columns):
         return None
-    fig, ax = plt.subplots(figsize=(5, 3.8))
-    for (agent, extractor), group in ok.groupby(["agent", "extractor"]):
-        ax.scatter(group["n_rules"], group["fidelity"], label=f"{agent} / {extractor}", s=22)
-    if (ok["n_rules"] > 0).all():
-        ax.set_xscale("log")
-    ax.set_xlabel("number of rules")
-    ax.set_ylabel("fidelity to the agent")
-    ax.set_title("Size against fidelity (one point per seed)")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    return _save(fig, path)
+    ok = ok[ok["fidelity"].notna() & ok["n_rules"].notna()]
+    if ok.empty:
+        return None
+    agents = sorted(ok.agent.unique())
+    extractors = sorted(ok.extractor.unique())
+    style = {e: (_COLOURS[i % len(_COLOURS)], _MARKERS[(i // len(_COLOURS)) % len(_MARKERS)])
+             for i, e in enumerate(extractors)}
+    n_cols = min(len(agents), 3)
+    n_rows = -(-len(agents) // n_cols)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(3.6 * n_cols + 1.8, 3.0 * n_rows + 0.7),
+                             squeeze=False, sharey=True)
+    # A log axis only where sizes span orders of magnitude; its minor labels would collide.
+    log_x = bool((ok["n_rules"] > 0).all()) and ok["n_rules"].max() > 20 * ok["n_rules"].min()
+    for ax, agent in zip(axes.flat, agents, strict=False):
+        mine = ok[ok.agent == agent]
+        for extractor, group in mine.groupby("extractor"):
+            colour, marker = style[extractor]
+            ax.scatter(group["n_rules"], group["fidelity"], s=24, color=colour, marker=marker,
+                       edgecolor="black", linewidth=0.3)
+        if log_x:
+            ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_title(agent, fontsize=10)
+        ax.set_xlabel("number of rules")
+        ax.grid(alpha=0.3)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("fidelity to the agent")
+    for ax in list(axes.flat)[len(agents):]:
+        ax.set_visible(False)
+    handles = [plt.Line2D([], [], ls="", marker=style[e][1], color=style[e][0],
+                          markeredgecolor="black", markeredgewidth=0.3, label=e)
+               for e in extractors]
+    fig.legend(handles=handles, title="extractor", loc="center right", fontsize=8,
+               title_fontsize=8, frameon=False)
+    fig.suptitle("Rule-set size against fidelity (one point per seed)", fontsize=11)
+    fig.tight_layout(rect=(0, 0, 1 - 1.3 / fig.get_figwidth(), 1))
+    return _save(fig, path, layout=False)
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
+_COLOURS = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442",
+            "#000000"]  # Okabe-Ito: distinct, colour-blind safe
+_MARKERS = ["o", "s", "^", "D", "v", "P"]
+
+
+def _save(fig, path: Path, layout: bool = True) -> Path:
+    if layout:
+        fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)

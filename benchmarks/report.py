@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from benchmarks.stats import bootstrap_ci
+from benchmarks.stats import bootstrap_ci, iqm
 from benchmarks.study import Cell
 
 # The thesis's reported figures, the one place they live (its 4x4 setup, Q-table + k-means).
@@ -25,12 +25,54 @@ THESIS = {
 ID_COLUMNS = ["preset", "agent", "extractor", "seed"]
 HEADLINE = ["valid_pct", "obstacle_pct", "static_pct", "fidelity", "coverage",
             "rules_rescue_rate", "agent_rescue_rate", "rules_mean_return", "agent_mean_return",
-            "n_rules", "n_conditions", "text_lines", "training_seconds", "extraction_seconds"]
+            "n_rules", "n_conditions", "text_lines", "training_seconds", "warmup_seconds",
+            "extraction_seconds"]
 _NOT_METRICS = set(ID_COLUMNS) | {"status", "error", "stage"}
+MIN_SEEDS_FOR_CI = 5  # below this a percentile bootstrap over seeds is just [min, max]
+
+# Every column the report shows: what it is, its unit, and which way is better.
+GLOSSARY = {
+    "seeds": ("finished seeds (cells) the row rests on; failed ones in brackets", "count", ""),
+    "valid_pct": ("(rule, state) pairs whose action, applied once, rescues or moves without "
+                  "hitting an obstacle (the thesis's measure)", "%", "higher"),
+    "obstacle_pct": ("(rule, state) pairs whose action walks into an obstacle", "%", "lower"),
+    "static_pct": ("(rule, state) pairs whose action leaves grid and position unchanged "
+                   "(a border bump)", "%", "lower"),
+    "fidelity": ("agreement of the rule's action with the agent's greedy action, on held-out "
+                 "states where a rule fires", "fraction 0-1", "higher"),
+    "coverage": ("share of held-out states where some rule fires", "fraction 0-1", "higher"),
+    "rules_rescue_rate": ("survivors rescued by the rules played as a policy (random action "
+                          "where no rule fires), on held-out layouts", "fraction 0-1",
+                          "higher"),
+    "agent_rescue_rate": ("survivors rescued by the agent itself on the same held-out layouts",
+                          "fraction 0-1", "higher"),
+    "rules_mean_return": ("mean episode return of the rules played as a policy",
+                          "reward points", "higher"),
+    "agent_mean_return": ("mean episode return of the agent on the same layouts",
+                          "reward points", "higher"),
+    "rules_success_rate": ("episodes in which the rules rescue every survivor", "fraction 0-1",
+                           "higher"),
+    "agent_success_rate": ("episodes in which the agent rescues every survivor",
+                           "fraction 0-1", "higher"),
+    "rules_fallback_pct": ("decisions of the rule policy no rule made (random instead)", "%",
+                           "lower"),
+    "n_rules": ("rules in the rule set", "count", "lower (for the same fidelity)"),
+    "n_conditions": ("size of the rules: predicates, or listed states for exact-state rules",
+                     "count", "lower (for the same fidelity)"),
+    "text_lines": ("lines of the rules written in the thesis's text format", "lines", "lower"),
+    "training_seconds": ("wall-clock training time, after a warm-up (compilation excluded)",
+                         "s", "lower"),
+    "warmup_seconds": ("warm-up before training: compiling and first-call set-up, on a "
+                       "throwaway agent", "s", "lower"),
+    "extraction_seconds": ("wall-clock time of the extractor's fit", "s", "lower"),
+}
 
 
 def load_summary(out: Path, cells: list[Cell]) -> pd.DataFrame:
-    """One row per cell: its ids, status and every metric (failed cells carry the error)."""
+    """One row per cell: its ids, status and every metric (failed cells carry the error).
+    A record that is not valid JSON reads as status "damaged" (a rerun redoes the cell)."""
+    from benchmarks.study import read_json
+
     rows = []
     for cell in cells:
         folder = cell.folder(out)
@@ -38,10 +80,14 @@ def load_summary(out: Path, cells: list[Cell]) -> pd.DataFrame:
                "seed": cell.seed, "status": "missing", "error": ""}
         for name in ("metrics.json", "failed.json"):
             if (folder / name).is_file():
-                row.update(json.loads((folder / name).read_text()))
+                record = read_json(folder / name)
+                if isinstance(record, dict) and record.get("status") in ("ok", "failed"):
+                    row.update(record)
+                else:
+                    row.update(status="damaged", error=f"{name} is not a valid record")
                 break
         rows.append(row)
-    frame = pd.DataFrame(rows)
+    frame = pd.DataFrame(rows, columns=None if rows else ID_COLUMNS + ["status", "error"])
     first = ID_COLUMNS + ["status", "error"]
     return frame[first + [c for c in frame.columns if c not in first]]
 
@@ -59,22 +105,39 @@ def headline_columns(summary: pd.DataFrame) -> list[str]:
 
 
 def comparison(summary: pd.DataFrame, n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
-    """Per (preset, agent, extractor) over finished seeds: ``METRIC``, ``METRIC_low`` and
-    ``METRIC_high`` (mean and its seeded 95% bootstrap interval) for every numeric metric."""
+    """Per (preset, agent, extractor) over finished seeds, for every numeric metric M:
+    ``M`` (mean), ``M_iqm`` (interquartile mean, rliable's aggregate) and ``M_low``,
+    ``M_high``: with at least ``MIN_SEEDS_FOR_CI`` seeds the seeded 95% percentile bootstrap
+    interval of the mean, with fewer the plain [min, max] range (``interval`` says which)."""
     ok = summary[summary["status"] == "ok"]
     metrics = metric_columns(ok)
     rows = []
     for (preset, agent, extractor), group in summary.groupby(
             ["preset", "agent", "extractor"], sort=True):
         done = ok[(ok.preset == preset) & (ok.agent == agent) & (ok.extractor == extractor)]
+        n = len(done)
         row = {"preset": preset, "agent": agent, "extractor": extractor,
-               "n_seeds": len(done), "n_failed": int((group.status == "failed").sum())}
+               "n_seeds": n, "n_failed": int((group.status != "ok").sum()),
+               "interval": interval_kind(n)}
         for m in metrics:
-            point, low, high = bootstrap_ci(done[m].to_numpy(dtype=float), n_boot=n_boot,
-                                            seed=seed)
-            row.update({m: point, f"{m}_low": low, f"{m}_high": high})
+            values = done[m].to_numpy(dtype=float)
+            point, low, high = bootstrap_ci(values, n_boot=n_boot, seed=seed)
+            finite = values[~np.isnan(values)]
+            if len(finite) < MIN_SEEDS_FOR_CI:
+                low, high = ((float(finite.min()), float(finite.max())) if len(finite)
+                             else (float("nan"), float("nan")))
+            row.update({m: point, f"{m}_iqm": float(iqm(finite)) if len(finite) else np.nan,
+                        f"{m}_low": low, f"{m}_high": high})
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def interval_kind(n: int) -> str:
+    if n >= MIN_SEEDS_FOR_CI:
+        return f"95% bootstrap CI over {n} seeds"
+    if n >= 2:
+        return f"range over {n} seeds (fewer than {MIN_SEEDS_FOR_CI}: no CI)"
+    return "one seed: no interval" if n == 1 else "no finished seed"
 
 
 def _fmt(x: float) -> str:
@@ -101,12 +164,54 @@ def comparison_markdown(comp: pd.DataFrame, metrics: list[str]) -> str:
             if m not in comp.columns:
                 cells.append("—")
                 continue
-            ci = "" if r.n_seeds < 2 else f" [{_fmt(r[m + '_low'])}, {_fmt(r[m + '_high'])}]"
+            if r.n_seeds >= MIN_SEEDS_FOR_CI:
+                ci = f" [{_fmt(r[m + '_low'])}, {_fmt(r[m + '_high'])}]"
+            elif r.n_seeds >= 2:
+                ci = f" ({_fmt(r[m + '_low'])} to {_fmt(r[m + '_high'])})"
+            else:
+                ci = ""
             cells.append(_fmt(r[m]) + ci)
         rows.append(cells)
-    note = ("Mean over seeds with a seeded 95% percentile-bootstrap interval "
-            "(resampling seeds; no interval with one seed).\n\n")
+    counts = sorted(set(int(n) for n in comp.n_seeds)) if len(comp) else []
+    note = ("Mean over seeds. `[low, high]`: seeded 95% percentile-bootstrap interval of the "
+            f"mean (seeds resampled), given only with at least {MIN_SEEDS_FOR_CI} seeds; "
+            f"`(min to max)`: the range over 2-{MIN_SEEDS_FOR_CI - 1} seeds, too few for an "
+            "interval; one seed: the value alone. Rows rest on "
+            f"{', '.join(map(str, counts)) or 'no'} seed(s) (column `seeds`). "
+            "`comparison.csv` adds the IQM (`_iqm`) of every metric.\n\n")
     return note + markdown_table(header, rows)
+
+
+def glossary_markdown(columns: list[str]) -> str:
+    """One table defining every column the report shows (name, meaning, unit, better)."""
+    rows = [["agent, extractor", "the cell's agent and rule extractor (`--list`)", "", ""]]
+    for col in ["seeds", *columns]:
+        what, unit, better = GLOSSARY.get(col, (_derived_meaning(col), "", ""))
+        rows.append([f"`{col}`", what, unit, better])
+    return markdown_table(["column", "what", "unit", "better"], rows)
+
+
+def _derived_meaning(col: str) -> str:
+    for suffix, meaning in (("_iqm", "interquartile mean over seeds of"),
+                            ("_low", "lower end of the interval of"),
+                            ("_high", "upper end of the interval of")):
+        if col.endswith(suffix) and col[:-len(suffix)] in GLOSSARY:
+            return f"{meaning} `{col[:-len(suffix)]}`"
+    return "see docs/rules.md (the validator's record) and docs/harness.md"
+
+
+def ceiling_line(summary: pd.DataFrame) -> str:
+    """The solvable ceiling next to the rescue rates: the oracle's, when the study has one."""
+    ok = summary[(summary.status == "ok") & (summary.agent == "oracle")]
+    tail = ("Random layouts can wall survivors off, which caps every rescue rate; "
+            "`python -m benchmarks.ceilings` measures the cap (docs/harness.md).")
+    if ok.empty or "agent_rescue_rate" not in ok.columns:
+        return ("Ceiling: no `oracle` cell in this study (add `--agent oracle` for the "
+                f"solvable ceiling on these layouts). {tail}\n")
+    rate = ok.groupby("seed")["agent_rescue_rate"].first()
+    return (f"Ceiling: the `oracle` (an exact planner) rescues {100 * float(rate.mean()):.1f}% of "
+            f"survivors on these held-out layouts (`agent_rescue_rate`, {len(rate)} seed(s)); "
+            f"no agent can do better here. {tail}\n")
 
 
 def thesis_rows(summary: pd.DataFrame, config: dict, out: Path) -> list[list[str]] | None:
@@ -140,10 +245,11 @@ def _count_lines(path: Path) -> float:
 
 
 def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
-                 seed: int = 0) -> dict[str, Path]:
-    """summary.csv, comparison.csv/.md, the plots and report.md; returns their paths."""
+                 seed: int = 0, skipped: list[str] | None = None) -> dict[str, Path]:
+    """summary.csv, comparison.csv/.md, the plots and report.md over ``cells`` (the caller
+    passes every cell of the study folder); returns their paths."""
     from benchmarks import plots
-    from benchmarks.study import write_text
+    from benchmarks.study import STUDY_FILE, read_json, write_text
 
     out = Path(out)
     summary = load_summary(out, cells)
@@ -152,33 +258,41 @@ def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
              "comparison_md": out / "comparison.md", "report": out / "report.md"}
     write_text(paths["summary"], summary.to_csv(index=False))
     write_text(paths["comparison"], comp.to_csv(index=False))
-    table = comparison_markdown(comp, headline_columns(summary))
+    columns = headline_columns(summary)
+    table = comparison_markdown(comp, columns)
     write_text(paths["comparison_md"], table)
     figures = plots.make_all(out, summary, cells)
     paths.update(figures)
 
-    cmd = shlex.join(command)
+    study = read_json(out / STUDY_FILE)
+    runs = study.get("runs", []) if isinstance(study, dict) else []
+    commands = "\n".join(shlex.join(c) for c in (runs or [command]))
+    n_ok, n_bad = int((summary.status == "ok").sum()), int((summary.status != "ok").sum())
     parts = [f"# Study report: preset `{config['preset']}`\n",
-             f"Made by:\n\n```\n{cmd}\n```\n",
-             f"{len(summary)} cells: {int((summary.status == 'ok').sum())} finished, "
-             f"{int((summary.status == 'failed').sum())} failed. Environment: "
+             f"Made by (every run into this folder, oldest first):\n\n```\n{commands}\n```\n",
+             f"{len(summary)} cells: {n_ok} finished, {n_bad} failed or missing. Environment: "
              f"`{json.dumps(config['env'], sort_keys=True)}`.\n",
-             "## Comparison\n", table]
+             "## Comparison\n", table, ceiling_line(summary),
+             "## Glossary\n", glossary_markdown(columns)]
     thesis = thesis_rows(summary, config, out)
     if thesis:
         parts += ["## The thesis, reproduced\n",
                   markdown_table(["figure", "thesis", "this run"], thesis)]
-    failed = summary[summary.status == "failed"]
+    failed = summary[summary.status != "ok"]
     if len(failed):
         parts += ["## Failed cells\n", markdown_table(
-            ["agent", "extractor", "seed", "error"],
-            [[r.agent, r.extractor, r.seed, str(r.error).replace("|", "\\|")[:200]]
-             for r in failed.itertuples()])]
+            ["agent", "extractor", "seed", "status", "error"],
+            [[r.agent, r.extractor, r.seed, r.status,
+              str(r.error).replace("|", "\\|")[:200]] for r in failed.itertuples()])]
+    if skipped:
+        parts += ["## Skipped plugins\n",
+                  "These extractors failed to load and are not in this run:\n",
+                  "".join(f"- {text}\n" for text in skipped)]
     if figures:
         parts.append("## Plots\n")
         parts += [f"![{name}]({path.relative_to(out)})\n" for name, path in figures.items()]
     parts.append("Tables: `summary.csv` (one row per cell), `comparison.csv` (every metric "
-                 "with `_low`/`_high` bounds). Cells: `cells/<preset>/<agent>/<extractor>/"
-                 "seed<k>/`.\n")
+                 "with its IQM `_iqm` and `_low`/`_high` bounds, `interval` saying which kind). "
+                 "Cells: `cells/<preset>/<agent>/<extractor>/seed<k>/`.\n")
     write_text(paths["report"], "\n".join(parts))
     return paths

@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="named preset from benchmarks/presets.toml (default: tiny)")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="KEY=VALUE", help="override one preset value (repeatable)")
-    p.add_argument("--out", type=Path, metavar="DIR",
+    p.add_argument("--out", metavar="DIR",
                    help="study folder (default: runs/<preset>; the published study lives "
                         "under results/, written with an explicit --out)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
@@ -56,9 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray-address", metavar="ADDR",
                    help="Ray cluster to join, e.g. auto or ray://head:10001 "
                         "(default: start a local one)")
+    p.add_argument("--ray-timeout", type=float, default=30.0, metavar="SECONDS",
+                   help="give up reaching the Ray cluster after this long (default: 30)")
     p.add_argument("--list", action="store_true",
                    help="list agents, extractors (plugins included) and presets, then exit")
-    p.add_argument("--quiet", action="store_true", help="no progress bars or log lines")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bars or log lines (warnings and errors still print)")
     return p
 
 
@@ -93,9 +96,10 @@ def list_everything() -> str:
     return "\n".join(lines)
 
 
-def _loadable_extractors(names: list[str], quiet: bool) -> list[str]:
-    """For ``--extractor all``: a plugin that fails to load is skipped with a warning, not
-    fatal (naming it explicitly still is)."""
+def _loadable_extractors(names: list[str], skipped: list[str]) -> list[str]:
+    """For ``--extractor all``: a plugin that fails to load is skipped with a warning on
+    stderr (``--quiet`` or not) and listed in ``skipped`` for the report; naming it
+    explicitly is still fatal."""
     from extractors import PluginLoadError, extractor_class
 
     ok = []
@@ -104,8 +108,8 @@ def _loadable_extractors(names: list[str], quiet: bool) -> list[str]:
             extractor_class(name)
             ok.append(name)
         except PluginLoadError as exc:
-            if not quiet:
-                print(f"warning: skipping {exc}", file=sys.stderr)
+            print(f"warning: skipping {exc}", file=sys.stderr)
+            skipped.append(str(exc))
     return ok
 
 
@@ -118,7 +122,7 @@ def run(args, command: list[str]) -> int:
     from benchmarks.config import HarnessError, resolve
     from benchmarks.executors import make_executor
     from benchmarks.report import write_report
-    from benchmarks.study import run_study
+    from benchmarks.study import cells_on_disk, run_study
     from extractors import available_extractors
 
     if args.n_seeds is not None and args.n_seeds < 1:
@@ -126,20 +130,27 @@ def run(args, command: list[str]) -> int:
     seeds = list(range(args.n_seeds)) if args.n_seeds else list(dict.fromkeys(args.seeds or [0]))
     if any(s < 0 for s in seeds):
         raise HarnessError(f"seeds must be non-negative, got {seeds}")
+    if args.out is not None and not args.out.strip():
+        raise HarnessError("--out is empty; give a folder, e.g. --out runs/mystudy "
+                           "(default: runs/<preset>)")
+    skipped: list[str] = []
     try:  # everything here is checking input: any ValueError names a bad value
         agents = expand(args.agent, available_agents())
-        extractors = (_loadable_extractors(available_extractors(), args.quiet)
+        extractors = (_loadable_extractors(available_extractors(), skipped)
                       if "all" in args.extractor else expand(args.extractor, []))
         config = resolve(args.preset, args.overrides, agents, extractors)
-        executor = make_executor(args.executor, args.jobs, args.ray_address, quiet=args.quiet)
+        executor = make_executor(args.executor, args.jobs, args.ray_address, quiet=args.quiet,
+                                 ray_timeout=args.ray_timeout)
     except ValueError as exc:
         raise HarnessError(str(exc)) from exc
-    out = args.out or Path("runs") / args.preset
-    progress = not args.quiet and args.jobs == 1 and args.executor == "local"
+    out = Path(args.out) if args.out is not None else Path("runs") / args.preset
+    progress = not args.quiet and args.executor == "local"
     cells = run_study(config, seeds, out, executor, command, quiet=args.quiet,
                       train_progress=progress,
                       log=lambda msg: print(msg, file=sys.stderr))
-    paths = write_report(out, cells, config.as_dict(), command)
+    # The report covers the whole study folder, whichever runs made its cells.
+    everything = list(dict.fromkeys([*cells_on_disk(out), *cells]))
+    paths = write_report(out, everything, config.as_dict(), command, skipped=skipped)
     if not args.quiet:
         print(f"report: {paths['report']}", file=sys.stderr)
     failed = sum(1 for c in cells if not (c.folder(out) / "metrics.json").is_file())

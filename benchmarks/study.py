@@ -8,16 +8,22 @@ Layout under the study folder ``OUT``::
     (a failed cell: config.json failed.json traceback.txt, retried by the next run)
 
 Every folder is built under ``OUT/.staging`` and moved into place with ``os.replace``, so a
-folder that exists is complete: a killed study loses only the cells it was working on.
+folder that exists is complete: a killed study loses only the cells it was working on. Its
+``manifest.json`` (every file's size and sha256), written last, is what makes it finished: a
+folder whose files no longer match (truncated, emptied, deleted) is named and redone.
+``OUT/study.json`` records the study a folder holds (preset, environment, experience and
+validator settings); a run with other ones is refused.
 """
 
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import inspect
 import json
 import os
 import shutil
+import sys
 import tempfile
 import time
 import traceback
@@ -51,8 +57,62 @@ def agent_relpath(preset, agent, seed) -> str:
     return f"agents/{preset}/{agent}/seed{seed}"
 
 
+MANIFEST = "manifest.json"
+STUDY_FILE = "study.json"
+
+
 def is_finished(folder: Path) -> bool:
-    return (folder / "metrics.json").is_file()
+    """A cell is finished when it has metrics and every file matches its manifest."""
+    return (folder / "metrics.json").is_file() and folder_problem(folder) is None
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_manifest(folder: Path) -> None:
+    """List every plain file of ``folder`` (links are not the folder's own) with its size and
+    sha256; written last, so a folder with a matching manifest was written whole."""
+    files = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and not path.is_symlink() and path.name != MANIFEST:
+            rel = str(path.relative_to(folder))
+            files[rel] = {"size": path.stat().st_size, "sha256": _sha256(path)}
+    write_json(folder / MANIFEST, {"files": files})
+
+
+def folder_problem(folder: Path) -> str | None:
+    """None if ``folder`` matches its manifest, else what is wrong, in a few words."""
+    try:
+        files = json.loads((folder / MANIFEST).read_text())["files"]
+        if not isinstance(files, dict):
+            raise TypeError
+    except FileNotFoundError:
+        return "no manifest.json (written last: the folder was never finished)"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "manifest.json is damaged"
+    for rel, want in files.items():
+        path = folder / rel
+        if not path.is_file():
+            return f"{rel} is missing"
+        size = path.stat().st_size
+        if size != want.get("size"):
+            return f"{rel} has {size} bytes, the manifest says {want.get('size')}"
+        if _sha256(path) != want.get("sha256"):
+            return f"{rel} differs from the manifest (sha256)"
+    return None
+
+
+def read_json(path: Path):
+    """The JSON in ``path``, or None if it is missing or not valid JSON (never a traceback)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
 
 
 # --- atomic folders --------------------------------------------------------------------------
@@ -77,8 +137,10 @@ def new_staging(root: Path) -> Path:
 
 
 def commit(tmp: Path, final: Path) -> None:
-    """Move a finished folder into place. A failed cell's old record is the only thing ever
-    replaced (finished cells are never rescheduled)."""
+    """Write the folder's manifest (unless it came with one) and move the folder into place,
+    replacing only a failed or damaged record (finished cells are never rescheduled)."""
+    if not (tmp / MANIFEST).is_file():
+        write_manifest(tmp)
     final.parent.mkdir(parents=True, exist_ok=True)
     if final.exists():
         shutil.rmtree(final)
@@ -127,10 +189,12 @@ class StudyLock:
 
 # --- planning --------------------------------------------------------------------------------
 def group_specs(config: StudyConfig, seeds: list[int], out: Path, meta: dict,
-                progress: bool) -> tuple[list[dict], list[Cell]]:
+                progress: bool, log=None) -> tuple[list[dict], list[Cell]]:
     """The work left: one spec per (agent, seed) with its unfinished extractors, and the list
     of every cell of the study. Raises HarnessError where ``out`` holds results made with
-    other settings, rather than mixing them into one table."""
+    other settings, rather than mixing them into one table. A damaged agent folder is named
+    (through ``log``) and removed, to be trained again; a damaged cell is named and redone."""
+    log = log or (lambda msg: None)
     shared = {"env": config.env, "experience": config.experience,
               "validator": config.validator}
     specs, cells = [], []
@@ -139,8 +203,17 @@ def group_specs(config: StudyConfig, seeds: list[int], out: Path, meta: dict,
             agent_settings = {"preset": config.preset, "env": config.env, "agent": agent,
                               "seed": seed, "budget": a["budget"], "params": a["params"]}
             agent_hash = digest(agent_settings)
-            _check_match(out / agent_relpath(config.preset, agent, seed) / "training.json",
-                         "agent_hash", agent_hash, agent_settings)
+            agent_folder = out / agent_relpath(config.preset, agent, seed)
+            retrain = False
+            if agent_folder.exists():
+                _check_match(agent_folder / "training.json", "agent_hash", agent_hash,
+                             agent_settings)
+                problem = folder_problem(agent_folder)
+                if problem:
+                    log(f"warning: damaged agent folder {agent_folder}: {problem}; "
+                        "removing it, the agent is trained again")
+                    shutil.rmtree(agent_folder)
+                    retrain = True
             todo = {}
             for extractor, params in config.extractors.items():
                 cell = Cell(config.preset, agent, extractor, seed)
@@ -150,12 +223,19 @@ def group_specs(config: StudyConfig, seeds: list[int], out: Path, meta: dict,
                             "extractor": {"name": extractor, "params": params}}
                 cell_hash = digest(settings)
                 folder = cell.folder(out)
-                if is_finished(folder):  # a failed record is simply redone
+                if (folder / "metrics.json").is_file():
                     _check_match(folder / "config.json", "config_hash", cell_hash, settings)
-                if not is_finished(folder):
+                if folder.exists() and not (folder / "failed.json").is_file():
+                    problem = folder_problem(folder)
+                    if problem is None and read_json(folder / "metrics.json") is None:
+                        problem = "metrics.json is not valid JSON"
+                    if problem:
+                        log(f"warning: damaged cell {folder}: {problem}; running it again")
+                        shutil.rmtree(folder)
+                if not is_finished(folder):  # a failed record is simply redone
                     todo[extractor] = {"params": params, "settings": settings,
                                        "config_hash": cell_hash}
-            if todo:
+            if todo or retrain:
                 specs.append({"preset": config.preset, "agent": agent, "seed": seed,
                               "budget": a["budget"], "agent_params": a["params"],
                               "agent_settings": agent_settings, "agent_hash": agent_hash,
@@ -164,12 +244,62 @@ def group_specs(config: StudyConfig, seeds: list[int], out: Path, meta: dict,
     return specs, cells
 
 
+def study_record(config: StudyConfig) -> dict:
+    """What makes two runs one study: the preset and the settings every cell shares."""
+    settings = {"preset": config.preset, "env": config.env,
+                "experience": config.experience, "validator": config.validator}
+    return {"study_hash": digest(settings), "settings": settings}
+
+
+def claim_study(out: Path, config: StudyConfig, command: list[str], log=None) -> dict:
+    """Check that ``out`` holds this study (or none); return the record for
+    ``OUT/study.json`` with this run's command added (the caller writes it once every cell
+    is checked too). Another preset or other shared settings: a HarnessError naming them.
+    Other agents, extractors or seeds of the same study are welcome."""
+    log = log or (lambda msg: None)
+    mine = study_record(config)
+    path = out / STUDY_FILE
+    found = read_json(path) if path.exists() else None
+    if path.exists() and not isinstance(found, dict):
+        log(f"warning: {path} is damaged; writing it again (each cell checks its own "
+            "settings)")
+        found = None
+    if found is None:
+        others = sorted(p.name for p in (out / "cells").glob("*") if p.is_dir()) \
+            if (out / "cells").is_dir() else []
+        others = [p for p in others if p != config.preset]
+        if others:
+            raise HarnessError(f"{out} holds a study of preset {others[0]!r}, not "
+                               f"{config.preset!r}; use another --out")
+        found = {**mine, "runs": []}
+    elif found.get("settings", {}).get("preset") != config.preset:
+        raise HarnessError(f"{out} holds a study of preset "
+                           f"{found.get('settings', {}).get('preset')!r}, not "
+                           f"{config.preset!r}; one folder holds one study: use another --out")
+    elif found.get("study_hash") != mine["study_hash"]:
+        old, new = flatten(found.get("settings", {})), flatten(mine["settings"])
+        differ = sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
+        raise HarnessError(f"{out} holds another study (differ: {', '.join(differ[:5])}); "
+                           "one folder holds one study: use another --out")
+    found["runs"] = [*found.get("runs", []), command][-50:]
+    return found
+
+
+def cells_on_disk(out: Path) -> list[Cell]:
+    """Every cell folder of the study, whichever run made it."""
+    cells = []
+    for folder in sorted(Path(out).glob("cells/*/*/*/seed*")):
+        if folder.is_dir() and folder.name[4:].isdigit():
+            preset, agent, extractor = folder.parts[-4:-1]
+            cells.append(Cell(preset, agent, extractor, int(folder.name[4:])))
+    return cells
+
+
 def _check_match(path: Path, key: str, expected: str, settings: dict) -> None:
     if not path.is_file():
         return
-    try:
-        found = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+    found = read_json(path)
+    if not isinstance(found, dict):
         return  # an unreadable record is redone, not trusted
     if found.get(key) == expected:
         return
@@ -212,6 +342,8 @@ def _run_group(spec: dict, root: Path) -> dict:
     cells, trained = [], False
     try:
         agent, training, trained = _train_or_load(spec, env_config, agent_folder, root)
+        if not spec["extractors"]:  # only the agent was damaged: its cells are whole
+            return {"cells": cells, "trained": trained}
         t0 = time.perf_counter()
         experience = _collect(agent, env_config, spec)
         experience_seconds = time.perf_counter() - t0
@@ -236,11 +368,23 @@ def _run_group(spec: dict, root: Path) -> dict:
 
 
 def _train_or_load(spec, env_config, folder: Path, root: Path):
-    from agents import load_agent, make_agent
+    from agents import AgentFileError, load_agent, make_agent
 
     if (folder / "training.json").is_file():
-        training = json.loads((folder / "training.json").read_text())
-        return load_agent(folder / "agent"), training, False
+        training = read_json(folder / "training.json")
+        try:
+            if not isinstance(training, dict):
+                raise AgentFileError(f"{folder / 'training.json'}: not valid JSON")
+            return load_agent(folder / "agent"), training, False
+        except AgentFileError as exc:  # damaged after its manifest was checked, or remote
+            print(f"warning: damaged agent folder {folder}: {exc}; removing it, the agent "
+                  "is trained again", file=sys.stderr)
+            shutil.rmtree(folder, ignore_errors=True)
+    # Warm up on a throwaway agent first, so that compiling (numba) and first-call set-up
+    # are not counted as training: the same work costs 12 s on a cold cache, 0.05 s warm.
+    t0 = time.perf_counter()
+    make_agent(spec["agent"], env_config, seed=spec["seed"], **spec["agent_params"]).learn(1)
+    warmup = time.perf_counter() - t0
     agent = make_agent(spec["agent"], env_config, seed=spec["seed"], **spec["agent_params"])
     t0 = time.perf_counter()
     curve = agent.learn(spec["budget"], progress=spec["progress"])
@@ -249,7 +393,8 @@ def _train_or_load(spec, env_config, folder: Path, root: Path):
     agent.save(tmp / "agent")
     pd.DataFrame(curve).to_csv(tmp / "curve.csv", index=False)
     training = {"agent_hash": spec["agent_hash"], "settings": spec["agent_settings"],
-                "training_seconds": seconds, "budget": spec["budget"],
+                "training_seconds": seconds, "warmup_seconds": warmup,
+                "budget": spec["budget"],
                 "budget_unit": agent.budget_unit, "n_episodes": int(len(curve)),
                 "meta": spec["meta"]}
     write_json(tmp / "training.json", training)
@@ -298,6 +443,7 @@ def _run_cell(spec, name, ext, root, agent, experience, agent_eval, validator, t
     shutil.copyfile(agent_folder / "curve.csv", tmp / "curve.csv")
     metrics = {"status": "ok", **spec_ids(spec, name), **record,
                "training_seconds": training["training_seconds"],
+               "warmup_seconds": training.get("warmup_seconds", float("nan")),
                "extraction_seconds": extraction_seconds,
                "experience_seconds": experience_seconds,
                "validation_seconds": validation_seconds,
@@ -405,29 +551,40 @@ def prepare_out(out: Path) -> None:
         raise HarnessError(f"cannot write to output folder {out}: {exc.strerror or exc}") from exc
 
 
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
 def run_study(config: StudyConfig, seeds: list[int], out: Path, executor, command: list[str],
-              quiet: bool = False, train_progress: bool = False, log=print) -> list[Cell]:
-    """Run every unfinished cell of the study; return all its cells (finished before or now)."""
+              quiet: bool = False, train_progress: bool = False, log=print,
+              warn=_stderr) -> list[Cell]:
+    """Run every unfinished cell of the study; return this run's cells (finished before or
+    now). ``warn`` gets what a user must see even with ``quiet`` (damaged folders)."""
     from tqdm.auto import tqdm
 
     out = Path(out)
     prepare_out(out)
     with StudyLock(out):
+        record = claim_study(out, config, command, log=warn)
         # Leftovers of an interrupted run: never moved into place, so never trusted.
         shutil.rmtree(out / STAGING, ignore_errors=True)
         meta = provenance(command)
-        specs, cells = group_specs(config, seeds, out, meta, train_progress)
+        specs, cells = group_specs(config, seeds, out, meta, train_progress, log=warn)
+        write_json(out / STUDY_FILE, record)
         pending = sum(len(s["extractors"]) for s in specs)
         if not quiet:
             log(f"{len(cells)} cells, {len(cells) - pending} already finished, "
                 f"{pending} to run -> {out}")
         failed = 0
-        with tqdm(total=pending, desc="cells", unit="cell", disable=quiet or not pending) as bar:
+        # No ETA on this bar: cells differ in cost by orders of magnitude (a trained agent
+        # is shared by its extractors); each worker's training bar shows its own rate and ETA.
+        with tqdm(total=pending, desc="cells", unit="cell", disable=quiet or not pending,
+                  bar_format="{desc}: {n_fmt}/{total_fmt} done [{elapsed}]{postfix}") as bar:
             for _spec, result in executor.run(specs, out):
                 for cell in result["cells"]:
                     if cell["status"] != "ok":
                         failed += 1
-                        bar.write(f"failed: {cell['folder']}: {cell['error']}")
+                        bar.write(f"failed: {cell['folder']}: {cell['error']}", file=sys.stderr)
                     bar.update(1)
         shutil.rmtree(out / STAGING, ignore_errors=True)
     if failed and not quiet:

@@ -5,13 +5,19 @@
 Every (rule, state) pair in the file is put into the world (battery full) and the rule's action
 applied once: valid (a rescue, or a move without hitting an obstacle), obstacle violation (an
 obstacle hit) or static violation (grid and position unchanged). Prints the three percentages;
-``--plot`` draws the thesis's stacked bar chart. Bad input: exit status 2 and one line.
+``--plot`` draws the thesis's stacked bar chart. Bad input: exit status 2 and one short line
+(an error never echoes more than 200 characters of the file).
+
+The text format draws the agent's cell as ``A`` and drops what lies under it, so a state read
+back may differ from the one a study validated; the last line says whether the exact states
+of the ``rules.json`` beside the file give the same figures, or that they cannot.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from extractors.formats import RuleFormatError, read_thesis_file
 from extractors.validator import ORDERS, plot_validity, validity_of
@@ -37,6 +43,43 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+MAX_MESSAGE = 200  # characters of an error message: a 5 MB line must not come back whole
+MAX_COMPARE_BYTES = 500 * 2**20  # compare with rules.json beside the file up to this size
+
+
+def _short(text: str) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= MAX_MESSAGE else text[:MAX_MESSAGE] + f"... ({len(text)} chars)"
+
+
+def _triple(res: dict) -> str:
+    return f"{res['valid_pct']:.2f} / {res['obstacle_pct']:.2f} / {res['static_pct']:.2f}"
+
+
+def exact_note(rules_file: str, res: dict, args) -> str:
+    """Say whether these figures can match the cell's. The text format draws the agent's
+    cell as 'A' and drops what lies under it (a charger, or an obstacle the thesis's rules
+    let it stand on), so a state read back from text may not be the state that was
+    validated; a study cell's rules.json keeps the exact states."""
+    from extractors.formats import from_json
+
+    exact = Path(rules_file).with_name("rules.json")
+    lossy = ("the text format drops what lies under the agent ('A'), so figures from it can "
+             "differ from the cell's metrics.json, which validates the exact states")
+    if not exact.is_file() or exact.stat().st_size > MAX_COMPARE_BYTES:
+        return f"note: {lossy}; its rules.json (exact states) gives the cell's figures"
+    try:
+        ruleset = from_json(exact.read_text())
+        got = validity_of(ruleset, rules=args.rules, max_battery=args.max_battery,
+                          order=args.order)
+    except (OSError, ValueError) as exc:
+        return f"note: {lossy}; {exact} could not be compared ({_short(exc)})"
+    if _triple(got) == _triple(res):
+        return f"the exact states in {exact} give the same figures"
+    return (f"note: {exact} (exact states) gives {_triple(got)} valid / obstacle / static: "
+            f"these figures cannot match it, as {lossy}")
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -46,27 +89,29 @@ def main(argv=None) -> int:
         res = validity_of(ruleset, rules=args.rules, max_battery=args.max_battery,
                           order=args.order)
     except FileNotFoundError:
-        print(f"error: {args.rules_file}: no such file", file=sys.stderr)
+        print(f"error: {_short(args.rules_file)}: no such file", file=sys.stderr)
         return 2
     except IsADirectoryError:
-        print(f"error: {args.rules_file}: is a folder, not a rule file", file=sys.stderr)
+        print(f"error: {_short(args.rules_file)}: is a folder, not a rule file", file=sys.stderr)
         return 2
     except RuleFormatError as exc:
-        print(f"error: {args.rules_file}: {exc}", file=sys.stderr)
+        print(f"error: {_short(args.rules_file)}: {_short(exc)}", file=sys.stderr)
         return 2
-    except (OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except (OSError, ValueError, MemoryError) as exc:
+        print(f"error: {_short(exc)}", file=sys.stderr)
         return 2
     print(f"rules: {len(ruleset)}  pairs: {res['n_pairs']}  ({args.rules} rules, "
           f"{ruleset.n_rows}x{ruleset.n_cols})")
     print(f"valid: {res['valid_pct']:.2f}%")
     print(f"obstacle violations: {res['obstacle_pct']:.2f}%")
     print(f"static violations: {res['static_pct']:.2f}%")
+    print(exact_note(args.rules_file, res, args))
     if args.plot:
         try:
             plot_validity(res, args.plot, title=f"Validation Results ({args.rules} rules)")
         except (OSError, ValueError) as exc:
-            print(f"error: cannot write plot {args.plot}: {exc}", file=sys.stderr)
+            print(f"error: cannot write plot {_short(args.plot)}: {_short(exc)}",
+                  file=sys.stderr)
             return 2
         print(f"plot: {args.plot}")
     return 0

@@ -97,6 +97,12 @@ class Extractor:
                              f"allowed: {allowed}")
         for key, value in {**self.defaults, **params}.items():
             setattr(self, key, value)
+        self._check_params()
+
+    def _check_params(self) -> None:  # noqa: B027 (optional hook, no-op default)
+        """Raise a one-line ValueError naming a bad parameter value and what is allowed.
+        Called by the constructor, so the harness checks every value before anything trains;
+        subclasses override it (fit may check again)."""
 
     def get_params(self) -> dict:
         return {key: getattr(self, key) for key in self.defaults}
@@ -105,6 +111,33 @@ class Extractor:
         raise NotImplementedError
 
     rules_: RuleSet
+
+
+def check_int(name: str, value, low: int, none_ok: bool = False) -> None:
+    """A ValueError unless ``value`` is an integer >= ``low`` (or None where allowed)."""
+    if value is None and none_ok:
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        extra = " or null" if none_ok else ""
+        raise ValueError(f"{name} must be an integer >= {low}{extra}, got {value!r}")
+
+
+def check_number(name: str, value, low: float, high: float = float("inf"),
+                 open_low: bool = False) -> None:
+    """A ValueError unless ``value`` is a number in [low, high] ((low, high] if open_low)."""
+    bad = isinstance(value, bool) or not isinstance(value, (int, float, np.number))
+    if not bad:
+        bad = not (low < value <= high if open_low else low <= value <= high)
+    if bad:
+        span = f"{'(' if open_low else '['}{low}, {high}]"
+        raise ValueError(f"{name} must be a number in {span}, got {value!r}")
+
+
+def check_choice(name: str, value, allowed) -> None:
+    if isinstance(value, bool) and not any(isinstance(a, bool) for a in allowed) \
+            or value not in allowed:
+        shown = ", ".join(str(a).lower() if isinstance(a, bool) else str(a) for a in allowed)
+        raise ValueError(f"{name} must be one of {shown}; got {value!r}")
 
 
 def _entry_points() -> dict[str, metadata.EntryPoint]:

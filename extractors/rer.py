@@ -163,6 +163,9 @@ class RERExtractor(Extractor):
         "min_ig": None,
     }
 
+    def _check_params(self) -> None:
+        self._check()
+
     def _check(self) -> RERParams:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {self.mode!r}")

@@ -19,7 +19,7 @@ from sklearn.tree import DecisionTreeClassifier
 from dzenv.batch import StateBatch
 from dzenv.features import FEATURE_SIZES as _SIZES
 from dzenv.features import FEATURES, decode_codes, feature_codes
-from extractors.base import Experience, Extractor
+from extractors.base import Experience, Extractor, check_choice, check_int, check_number
 from extractors.experience import rollout, training_seeds
 from extractors.ruleset import Predicate, Rule, RuleSet
 
@@ -77,6 +77,16 @@ class TreeExtractor(Extractor):
     defaults = {"max_depth": None, "max_leaf_nodes": 32, "ccp_alpha": 0.0,
                 "min_weight_fraction_leaf": 0.0, "random_state": 0, "viper": False,
                 "viper_iterations": 5, "viper_episodes": 20, "viper_eval_episodes": 10}
+
+    def _check_params(self) -> None:
+        check_int("max_depth", self.max_depth, 1, none_ok=True)
+        check_int("max_leaf_nodes", self.max_leaf_nodes, 2, none_ok=True)
+        check_number("ccp_alpha", self.ccp_alpha, 0.0)
+        check_number("min_weight_fraction_leaf", self.min_weight_fraction_leaf, 0.0, 0.5)
+        check_int("random_state", self.random_state, 0, none_ok=True)
+        check_choice("viper", self.viper, (True, False))
+        for name in ("viper_iterations", "viper_episodes", "viper_eval_episodes"):
+            check_int(name, getattr(self, name), 1)
 
     def _tree(self) -> DecisionTreeClassifier:
         return DecisionTreeClassifier(

@@ -183,11 +183,17 @@ def test_list_and_help(plugin, capsys):  # noqa: F811
 
 def test_every_preset_resolves_for_every_agent(plugin):  # noqa: F811
     from agents import available_agents
-    from benchmarks.config import load_presets, resolve
+    from benchmarks.config import HarnessError, load_presets, resolve
 
     for name in load_presets():
-        config = resolve(name, [], available_agents(), ["lookup"])
-        assert all(a["budget"] >= 1 for a in config.agents.values())
+        for agent in available_agents():
+            try:
+                config = resolve(name, [], [agent], ["lookup"])
+            except HarnessError as exc:  # a preset made for some agents only says so
+                assert name not in ("tiny", "small", "thesis") and agent != "qtable", exc
+                assert len(str(exc).splitlines()) == 1
+                continue
+            assert config.agents[agent]["budget"] >= 1
     thesis = resolve("thesis", ["env.rules=thesis"], ["qtable"], ["lookup"])
     assert thesis.env["rules"] == "thesis" and thesis.agents["qtable"]["budget"] == 1_000_500
 
