@@ -1,11 +1,13 @@
-"""``qtable``: the thesis's tabular Q-learner, compiled (``agents.qtable_fast``).
+"""``qtable``: tabular Q-learning, compiled (``agents.qtable_fast``).
 
-Epsilon-greedy (0.1), alpha 0.1, gamma 0.99, Q initialised to 0, one Q-vector per packed state
-key (``dzenv.keys``). ``faithful`` reproduces the thesis's listing: the key without the battery,
-and the update made on the post-step state for both the updated and the bootstrapped row (its
-``env.step`` returned the very grid array it mutates, so ``state`` and ``next_state`` alias).
-See ``docs/agents.md``. The generic path for other Gymnasium environments is
-``agents.tabular.TabularQ``; the plain-Python reference is ``agents.qtable_reference``.
+Two keys (``view``): "state", the thesis's packed full state (``dzenv.keys``), and "features",
+the mixed-radix code of the symbolic features (``dzenv.features.feature_codes``), which many
+states share and which carries over to layouts never seen in training. ``faithful`` reproduces
+the thesis's listing on the state key: no battery in the key, and the update made on the
+post-step state for both the updated and the bootstrapped row (its ``env.step`` returned the
+very grid array it mutates, so ``state`` and ``next_state`` alias). See ``docs/agents.md``. The
+generic path for other Gymnasium environments is ``agents.tabular.TabularQ``; the plain-Python
+reference is ``agents.qtable_reference``.
 """
 
 from __future__ import annotations
@@ -22,13 +24,34 @@ from agents import qtable_fast as fast
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError, register_agent
 from agents.tabular import check_rates
 from dzenv.batch import StateBatch
+from dzenv.features import (
+    FEATURE_SIZES,
+    feature_code,
+    feature_codes,
+    symbolic_features,
+    symbolic_features_batch,
+)
 from dzenv.keys import key_space_size, pack_key
 from dzenv.layout import parse_map
 
 FAITHFUL_MODES = ("auto", True, False)
 TOP_LEVELS = ("off", "stochastic", "weighted")
+VIEWS = ("auto", "state", "features")
 TABLE_FILE = "q_table.npz"
 _CHUNK = 20_000  # episodes per compiled call when a progress bar is shown
+_VIEW_CODES = {"state": fast.VIEW_STATE, "features": fast.VIEW_FEATURES}
+# A feature table holds thousands of rows: reserve little and let it double when it must.
+_FEATURE_RESERVE = 1 << 16
+
+# The thesis's learner: the rates of the state view (the faithful baseline).
+STATE_RATES = {"alpha": 0.1, "gamma": 0.99, "epsilon": 0.1, "epsilon_decay": 1.0,
+               "epsilon_min": 0.0, "alpha_decay": 1.0, "alpha_min": 0.0}
+# The feature view's rates (results/benchmarks/qtable_features.md has the sweep). A code
+# stands for many states, so constant rates keep its greedy action flipping: epsilon 0.2 and
+# alpha 0.1 decay to 0.01 over about 700,000 episodes of the thesis preset's 1,000,500, and
+# gamma 0.95 (0.99 and 0.8 rescued less, the former unstable).
+FEATURE_RATES = {"alpha": 0.1, "gamma": 0.95, "epsilon": 0.2, "epsilon_decay": 0.9999957,
+                 "epsilon_min": 0.01, "alpha_decay": 0.99999671, "alpha_min": 0.01}
 
 
 @njit(cache=True)
@@ -43,19 +66,24 @@ def _pack_many(grids, rows, cols, batteries, n_battery):
 class QTableAgent(Agent):
     """Tabular Q-learning; budget in episodes.
 
-    Parameters: ``alpha=0.1, gamma=0.99, epsilon=0.1, epsilon_decay=1.0`` (per episode; 1 = off),
-    ``epsilon_min=0.0, faithful="auto"`` (True/False; auto = faithful iff rules == "thesis"),
-    ``top_level="off"`` ("stochastic" | "weighted": Sun's two-level agent, delegated to
-    ``agents.two_level.learn_two_level(agent, budget, progress)``), ``two_level={}`` (overrides
-    of ``agents.two_level.TWO_LEVEL_DEFAULTS``: rule-level probability, temperature, weights and
-    the RER thresholds).
+    Parameters: ``view="auto"`` ("state" | "features"; auto = "state" in faithful mode, else
+    "features"), ``faithful="auto"`` (True/False; auto = faithful iff rules == "thesis" and the
+    view is not "features"), the rates ``alpha, gamma, epsilon, epsilon_decay, epsilon_min,
+    alpha_decay, alpha_min`` (decays per episode; 1 = off), which default to ``STATE_RATES``
+    (the thesis's) on the state view and to ``FEATURE_RATES`` on the feature view,
+    ``zero_rows=False`` (faithful only: store the all-zero row of a state acted on greedily
+    before it was in the table, as the listing's ``_get_q`` did), ``top_level="off"``
+    ("stochastic" | "weighted": Sun's two-level agent, delegated to
+    ``agents.two_level.learn_two_level(agent, budget, progress)``), ``two_level={}``
+    (overrides of ``agents.two_level.TWO_LEVEL_DEFAULTS``).
 
     Q-table access from Python (what the two-level learner and extractors use):
 
-    - ``n_battery``: battery values in the key (1 when the key holds no battery);
-      ``key_of(grid, row, col, battery)`` packs one state;
+    - ``view``; ``n_battery``: battery values in a state key (1 when the key holds no battery;
+      1 on the feature view); ``key_of(grid, row, col, battery)`` keys one state;
     - ``table_keys()``, ``table_q_values()`` (same order), ``q_table_dict()`` (key -> Q-vector),
-      all copies; ``visited_states()`` the keys as a ``StateBatch`` (battery -1 without one);
+      all copies; ``visited_states()`` the keys as a ``StateBatch`` (battery -1 without one),
+      None on the feature view (a code stands for many states; extractors roll out instead);
     - ``set_q_table(keys, values)`` replaces the whole table;
     - ``q_values_of_keys(keys)``: Q-vectors, zeros for keys not in the table;
     - ``rng``: the generator that drives training (from ``seed``; learning continues it).
@@ -63,25 +91,47 @@ class QTableAgent(Agent):
 
     name = "qtable"
     budget_unit = "episodes"
-    defaults = {"alpha": 0.1, "gamma": 0.99, "epsilon": 0.1, "epsilon_decay": 1.0,
-                "epsilon_min": 0.0, "faithful": "auto", "top_level": "off",
+    defaults = {**FEATURE_RATES, "view": "auto", "faithful": "auto", "zero_rows": False,
+                "top_level": "off",
                 # Overrides of agents.two_level.TWO_LEVEL_DEFAULTS (used when top_level != off).
                 "two_level": {}}
 
     def __init__(self, env_config, seed=0, **params):
         super().__init__(env_config, seed=seed, **params)
         p = self.params
-        check_rates(p["alpha"], p["gamma"], p["epsilon"], p["epsilon_decay"], p["epsilon_min"])
+        cfg = env_config
+        if p["view"] not in VIEWS:
+            raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {p['view']!r}")
         if not (isinstance(p["faithful"], bool) or p["faithful"] == "auto"):
             raise ValueError(f"faithful must be 'auto', true or false; got {p['faithful']!r}")
+        if p["faithful"] is True and p["view"] == "features":
+            raise ValueError("faithful=True reproduces the thesis's full-state table; it needs "
+                             "view 'state' or 'auto', got view 'features'")
+        self.faithful = (cfg.thesis and p["view"] != "features") if p["faithful"] == "auto" \
+            else bool(p["faithful"])
+        self.view = p["view"] if p["view"] != "auto" else \
+            ("state" if self.faithful else "features")
+        # Rates not given take the view's defaults; the stored params are the resolved ones.
+        rates = STATE_RATES if self.view == "state" else FEATURE_RATES
+        self.params = p = {**p, **rates, **{k: v for k, v in params.items() if k in rates}}
+        check_rates(p["alpha"], p["gamma"], p["epsilon"], p["epsilon_decay"], p["epsilon_min"],
+                    p["alpha_decay"], p["alpha_min"])
+        if not isinstance(p["zero_rows"], bool):
+            raise ValueError(f"zero_rows must be true or false; got {p['zero_rows']!r}")
+        if p["zero_rows"] and not self.faithful:
+            raise ValueError("zero_rows applies to the thesis-faithful mode only "
+                             "(faithful=True, or 'auto' under rules='thesis')")
         if p["top_level"] not in TOP_LEVELS:
             raise ValueError(f"top_level must be one of {', '.join(TOP_LEVELS)}; "
                              f"got {p['top_level']!r}")
-        cfg = env_config
-        self.faithful = cfg.thesis if p["faithful"] == "auto" else bool(p["faithful"])
-        self.n_battery = 1 if self.faithful else cfg.battery_cap + 1
-        self.key_space = key_space_size(cfg.n_rows, cfg.n_cols, self.n_battery)
+        if self.view == "features":
+            self.n_battery = 1
+            self.key_space = int(np.prod(FEATURE_SIZES))
+        else:
+            self.n_battery = 1 if self.faithful else cfg.battery_cap + 1
+            self.key_space = key_space_size(cfg.n_rows, cfg.n_cols, self.n_battery)
         self._epsilon = float(p["epsilon"])
+        self._alpha = float(p["alpha"])
         self._rng: np.random.Generator | None = None
         self.episodes_trained_ = 0
         self._set_arrays(np.empty(16, np.int64), np.empty((16, 4)), 0)
@@ -104,6 +154,9 @@ class QTableAgent(Agent):
     def key_of(self, grid, row, col, battery) -> int:
         grid = np.ascontiguousarray(grid, dtype=np.int8)
         battery = min(max(int(battery), 0), self.env_config.battery_cap)
+        if self.view == "features":
+            return int(feature_code(symbolic_features(grid, int(row), int(col), battery,
+                                                      self.env_config.max_battery)))
         return int(pack_key(grid, int(row), int(col), battery, self.n_battery))
 
     def table_keys(self) -> np.ndarray:
@@ -142,12 +195,19 @@ class QTableAgent(Agent):
         # A battery of -1 (unknown) reads as max_battery, as in every other view.
         b = np.clip(states.known_batteries(self.env_config.max_battery), 0,
                     self.env_config.battery_cap)
+        if self.view == "features":
+            return feature_codes(symbolic_features_batch(states.grids, states.rows,
+                                                         states.cols, b,
+                                                         self.env_config.max_battery))
         return _pack_many(states.grids, states.rows, states.cols, b, self.n_battery)
 
     def action_values(self, states: StateBatch) -> np.ndarray:
         return self.q_values_of_keys(self.state_keys(states))
 
-    def visited_states(self) -> StateBatch:
+    def visited_states(self) -> StateBatch | None:
+        if self.view == "features":
+            # A feature code stands for many states and names none of them.
+            return None
         cfg = self.env_config
         return StateBatch.from_keys(self.table_keys(), cfg.n_rows, cfg.n_cols, self.n_battery)
 
@@ -166,26 +226,34 @@ class QTableAgent(Agent):
                              f"held-out evaluation layouts), got {self.seed}")
         cfg, p = self.env_config, self.params
         budget = int(budget)
-        self._reserve(self._count + budget * min(cfg.step_limit, 10_000))
+        want = self._count + budget * min(cfg.step_limit, 10_000)
+        self._reserve(min(want, _FEATURE_RESERVE) if self.view == "features" else want)
         if cfg.layout is not None:
             grid, (row, col) = parse_map(cfg.layout)
         else:
             grid, row, col = np.zeros((cfg.n_rows, cfg.n_cols), np.int8), 0, 0
+        world = fast.make_world(cfg, grid, row, col)
+        learner = fast.Learner(
+            key_view=_VIEW_CODES[self.view], n_battery=int(self.n_battery),
+            faithful=bool(self.faithful), zero_rows=bool(p["zero_rows"]),
+            alpha=float(p["alpha"]), gamma=float(p["gamma"]),
+            epsilon_decay=float(p["epsilon_decay"]), epsilon_min=float(p["epsilon_min"]),
+            alpha_decay=float(p["alpha_decay"]), alpha_min=float(p["alpha_min"]))
         out = (np.empty(budget), np.empty(budget, np.int64), np.empty(budget, np.int64),
                np.empty(budget, np.bool_))
         step = _CHUNK if progress else max(budget, 1)
         bar = tqdm(total=budget, desc="qtable", disable=not progress, leave=False)
         for lo in range(0, budget, step):
             hi = min(budget, lo + step)
-            (self._slots, self._keys, self._vals, self._count, self._shift,
-             self._epsilon) = fast.train(
-                self.rng, hi - lo, grid, row, col, cfg.layout is not None,
-                cfg.n_obstacles, cfg.n_survivors, cfg.n_chargers, cfg.max_battery,
-                cfg.step_limit, cfg.thesis, cfg.rewards, cfg.corner, cfg.battery_cap,
-                self.n_battery, self.faithful,
-                float(p["alpha"]), float(p["gamma"]), self._epsilon, float(p["epsilon_decay"]),
-                float(p["epsilon_min"]), self._slots, self._keys, self._vals, self._count,
-                self._shift, *(a[lo:hi] for a in out))
+            table = fast.Table(slots=self._slots, keys=self._keys, vals=self._vals,
+                               count=int(self._count), shift=int(self._shift))
+            curve = fast.Curve(*(a[lo:hi] for a in out))
+            table, rates = fast.train(
+                self.rng, hi - lo, world, learner, table, curve,
+                fast.Rates(epsilon=float(self._epsilon), alpha=float(self._alpha)))
+            self._epsilon, self._alpha = rates
+            self._slots, self._keys, self._vals, self._count, self._shift = table
+            self._count, self._shift = int(self._count), int(self._shift)
             bar.update(hi - lo)
         bar.close()
         episodes = np.arange(self.episodes_trained_, self.episodes_trained_ + budget)
@@ -214,8 +282,9 @@ class QTableAgent(Agent):
     def _save_state(self, folder: Path) -> None:
         tmp = folder / (TABLE_FILE + ".tmp")
         with open(tmp, "wb") as f:
+            # ``view``: what the keys mean (a fixed-width string, loadable without pickle).
             np.savez(f, keys=self.table_keys(), values=self.table_q_values(),
-                     shape=self._layout_meta())
+                     shape=self._layout_meta(), view=np.array(self.view))
         tmp.replace(folder / TABLE_FILE)
         if self.params["top_level"] != "off":
             from agents.two_level import save_top_level
@@ -227,10 +296,14 @@ class QTableAgent(Agent):
         try:
             with open(path, "rb") as f, np.load(f, allow_pickle=False) as npz:
                 names = set(npz.files)
-                if names != {"keys", "values", "shape"}:
+                if names not in ({"keys", "values", "shape"},
+                                 {"keys", "values", "shape", "view"}):
                     raise AgentFileError(f"{path}: not a dzrules Q-table (arrays "
-                                         f"{sorted(names)}; expected keys, values, shape)")
+                                         f"{sorted(names)}; expected keys, values, shape, "
+                                         "view)")
                 keys, values, shape = npz["keys"], npz["values"], npz["shape"]
+                # Tables saved before the feature view existed hold state keys.
+                view = str(npz["view"]) if "view" in names else "state"
         except FileNotFoundError as exc:
             raise AgentFileError(f"{folder}: no {TABLE_FILE}, the saved Q-table is missing") \
                 from exc
@@ -243,6 +316,9 @@ class QTableAgent(Agent):
                                  f"{values.dtype}); expected int64 keys, float64 values")
         if keys.ndim != 1 or shape.shape != (3,):
             raise AgentFileError(f"{path}: keys must be one-dimensional, shape of 3")
+        if view != self.view:
+            raise AgentFileError(f"{path}: a table keyed on view {view!r}, but agent.json "
+                                 f"describes view {self.view!r}")
         if not np.array_equal(shape, self._layout_meta()):
             raise AgentFileError(
                 f"{path}: table for a {shape[0]}x{shape[1]} grid with n_battery={shape[2]}, "

@@ -1,6 +1,7 @@
 """The tabular Q-learner compiled with numba: the environment's own rules inside one loop.
 
-The Q-table is an open-addressing hash table on packed int64 state keys (``dzenv.keys``):
+The Q-table is an open-addressing hash table on int64 keys: packed states (``dzenv.keys``) or
+feature codes (``dzenv.features.feature_code``), as the learner's view says:
 
 - ``slots``: int32[2**b], -1 for empty, else an index into the dense arrays below;
 - ``keys``: int64[capacity] and ``vals``: float64[capacity, 4], filled in insertion order.
@@ -14,20 +15,53 @@ growing by copying would double the peak instead (tens of millions of states und
 The episode loop mirrors ``DisasterZoneEnv.reset/step`` and ``agents.tabular.q_learning`` call for
 call, so that one ``np.random.Generator`` gives the same stream of layouts and actions in both
 (``tests/test_agents_qtable.py`` checks the two produce the same table).
+
+``train`` takes its inputs in named groups (``World``, ``Learner``, ``Table``, ``Curve``,
+``Rates``), built by keyword, so that two swapped constants cannot slip through as they could in
+one long list.
 """
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
+from dzenv.features import feature_code, symbolic_features
 from dzenv.keys import pack_key
-from dzenv.world import count_survivors, is_terminal, sample_layout, step_world
+from dzenv.world import SURVIVOR, count_survivors, is_terminal, sample_layout, step_world
 
 MAX_LOAD = 0.5
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 # Dense reservations above this many states are not made up front (about 5 GiB of addresses).
 MAX_RESERVE = 1 << 27
+VIEW_STATE, VIEW_FEATURES = 0, 1
+
+# The environment's constants. ``fixed_grid`` also gives the grid's shape for sampled layouts.
+World = namedtuple("World", "fixed_grid fixed_row fixed_col use_fixed n_obstacles n_survivors "
+                            "n_chargers max_battery max_steps thesis rewards corner battery_cap")
+# The learner's constants (epsilon and alpha travel apart, in ``Rates``: they decay).
+Learner = namedtuple("Learner", "key_view n_battery faithful zero_rows alpha gamma "
+                                "epsilon_decay epsilon_min alpha_decay alpha_min")
+# The hash table (see above); ``train`` returns a new one.
+Table = namedtuple("Table", "slots keys vals count shift")
+# One row per episode: return, survivors rescued, steps, battery ran out.
+Curve = namedtuple("Curve", "returns rescued steps battery_out")
+# The rates that decay per episode, carried from one ``train`` call to the next.
+Rates = namedtuple("Rates", "epsilon alpha")
+
+
+def make_world(cfg, fixed_grid, fixed_row, fixed_col) -> World:
+    """``World`` of an ``EnvConfig``; ``fixed_grid`` is the layout's grid (or a blank one of the
+    right shape when layouts are sampled)."""
+    return World(fixed_grid=np.ascontiguousarray(fixed_grid, dtype=np.int8),
+                 fixed_row=int(fixed_row), fixed_col=int(fixed_col),
+                 use_fixed=cfg.layout is not None, n_obstacles=int(cfg.n_obstacles),
+                 n_survivors=int(cfg.n_survivors), n_chargers=int(cfg.n_chargers),
+                 max_battery=int(cfg.max_battery), max_steps=int(cfg.step_limit),
+                 thesis=bool(cfg.thesis), rewards=tuple(float(r) for r in cfg.rewards),
+                 corner=bool(cfg.corner), battery_cap=int(cfg.battery_cap))
 
 
 @njit(cache=True)
@@ -58,24 +92,13 @@ def _rehash(keys, count, n_slots):
 
 
 @njit(cache=True)
-def insert(slots, keys, vals, count, shift, key):
-    """Add ``key`` (absent) with zero Q-values.
-
-    Returns ``(index, slots, keys, vals, count, shift)``: the arrays are new ones when they grew.
-    """
-    if count == keys.size:
-        new_keys = np.empty(max(2 * keys.size, 16), dtype=np.int64)
-        new_vals = np.empty((new_keys.size, vals.shape[1]), dtype=np.float64)
-        new_keys[:count] = keys[:count]
-        new_vals[:count] = vals[:count]
-        keys, vals = new_keys, new_vals
+def _insert(slots, keys, vals, count, shift, key):
+    """Add ``key`` (absent) with zero Q-values at dense index ``count``; the caller has made
+    sure there is room (``_room``), so no array is replaced here."""
     keys[count] = key
     vals[count, :] = 0.0
     slots[_slot_of(slots, keys, key, shift)] = count
-    count += 1
-    if count > MAX_LOAD * slots.size:
-        slots, shift = _rehash(keys, count, 2 * slots.size)
-    return count - 1, slots, keys, vals, count, shift
+    return count
 
 
 @njit(cache=True)
@@ -121,49 +144,98 @@ def _max4(vals, idx):
 
 
 @njit(cache=True)
-def train(rng, n_episodes, fixed_grid, fixed_row, fixed_col, use_fixed,
-          n_obstacles, n_survivors, n_chargers, max_battery, max_steps, thesis, rewards, corner,
-          battery_cap, n_battery, faithful, alpha, gamma, epsilon, epsilon_decay, epsilon_min,
-          slots, keys, vals, count, shift, out_return, out_rescued, out_steps, out_battery):
-    """Run ``n_episodes`` of epsilon-greedy Q-learning; curve rows go to the ``out_*`` arrays.
+def _state_key(world, learner, grid_code, row, col, battery, grid):
+    n_cols = grid.shape[1]
+    if learner.key_view == VIEW_FEATURES:
+        return feature_code(symbolic_features(grid, row, col, min(battery, world.battery_cap),
+                                              world.max_battery))
+    b = 0 if learner.n_battery == 1 else min(battery, world.battery_cap)
+    return (grid_code * grid.size + row * n_cols + col) * learner.n_battery + b
 
-    Returns ``(slots, keys, vals, count, shift, epsilon)``, the table and epsilon to carry on.
+
+# ``_run``'s in-flight episode, kept in an int64 array while the table grows.
+(_EP, _ACTIVE, _ROW, _COL, _BATTERY, _STEPS, _LEFT, _START, _GRID_CODE, _KEY,
+ _IDX) = range(11)
+_DONE, _GROW = 0, 1
+# A step inserts at most two rows (the updated one, and with ``zero_rows`` the acted-on one).
+_PER_STEP = 2
+
+
+@njit(cache=True)
+def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, rates, grid,
+         curve):
+    """The training loop proper. It never replaces an array: when the table could fill up
+    within the next step it saves the episode in flight to ``episode`` and returns ``_GROW``,
+    and ``train`` makes room (see ``_grown_slots``) and calls it again, so the loop itself
+    holds no growth code. ``meta`` is ``[count, shift]``, ``rates`` ``[epsilon, alpha, the
+    episode's return so far]``.
     """
-    n_rows, n_cols = fixed_grid.shape
-    for ep in range(n_episodes):
-        if use_fixed:
-            grid = fixed_grid.copy()
-            row, col = fixed_row, fixed_col
+    n_rows, n_cols = grid.shape
+    count, shift = meta[0], meta[1]
+    limit = min(keys.size, np.int64(MAX_LOAD * slots.size))
+    faithful = learner.faithful
+    gamma = learner.gamma
+    epsilon, alpha = rates[0], rates[1]
+    ep = episode[_EP]
+    while ep < n_episodes:
+        if episode[_ACTIVE]:
+            row, col, battery = episode[_ROW], episode[_COL], episode[_BATTERY]
+            steps, left, start = episode[_STEPS], episode[_LEFT], episode[_START]
+            grid_code, key, idx = episode[_GRID_CODE], episode[_KEY], episode[_IDX]
+            total = rates[2]
         else:
-            grid, row, col = sample_layout(rng, n_rows, n_cols, n_obstacles, n_survivors,
-                                           n_chargers, corner)
-        battery = max_battery
-        steps = 0
-        left = count_survivors(grid)
-        start = left
-        total = 0.0
-        key = pack_key(grid, row, col, min(battery, battery_cap), n_battery)
-        idx = find(slots, keys, key, shift)
+            if world.use_fixed:
+                grid[:, :] = world.fixed_grid
+                row, col = world.fixed_row, world.fixed_col
+            else:
+                drawn, row, col = sample_layout(rng, n_rows, n_cols, world.n_obstacles,
+                                                world.n_survivors, world.n_chargers,
+                                                world.corner)
+                grid[:, :] = drawn
+            battery = world.max_battery
+            steps = 0
+            left = count_survivors(grid)
+            start = left
+            total = 0.0
+            # The grid's part of the packed key (``dzenv.keys.pack_key``), kept up to date as
+            # survivors are rescued instead of re-packing every cell at every step.
+            grid_code = pack_key(grid, 0, 0, 0, 1) // grid.size
+            key = _state_key(world, learner, grid_code, row, col, battery, grid)
+            idx = find(slots, keys, key, shift)
         while True:
+            if count + _PER_STEP > limit:
+                episode[_EP], episode[_ACTIVE] = ep, 1
+                episode[_ROW], episode[_COL], episode[_BATTERY] = row, col, battery
+                episode[_STEPS], episode[_LEFT], episode[_START] = steps, left, start
+                episode[_GRID_CODE], episode[_KEY], episode[_IDX] = grid_code, key, idx
+                meta[0] = count
+                rates[0], rates[1], rates[2] = epsilon, alpha, total
+                return _GROW
             if rng.random() < epsilon:
                 action = rng.integers(0, 4)
             else:
+                if idx < 0 and learner.zero_rows:
+                    # The listing's _get_q stored a zero row for a state it acted greedily on.
+                    idx = _insert(slots, keys, vals, count, shift, key)
+                    count += 1
                 action = _argmax4(vals, idx)
             row, col, battery, reward, hit, rescued = step_world(
-                grid, row, col, battery, action, max_battery, thesis, rewards)
+                grid, row, col, battery, action, world.max_battery, world.thesis,
+                world.rewards)
             steps += 1
             if rescued:
                 left -= 1
+                grid_code -= np.int64(SURVIVOR) << np.int64(2 * (row * n_cols + col))
             total += reward
             terminated = is_terminal(left, battery)
-            truncated = steps >= max_steps
-            key2 = pack_key(grid, row, col, min(battery, battery_cap), n_battery)
+            truncated = steps >= world.max_steps
+            key2 = _state_key(world, learner, grid_code, row, col, battery, grid)
             if faithful:
                 # The listing updates the post-step state's row, bootstrapping from that row too.
                 idx2 = find(slots, keys, key2, shift)
                 if idx2 < 0:
-                    idx2, slots, keys, vals, count, shift = insert(slots, keys, vals, count,
-                                                                   shift, key2)
+                    idx2 = _insert(slots, keys, vals, count, shift, key2)
+                    count += 1
                 target = reward if terminated else reward + gamma * _max4(vals, idx2)
                 vals[idx2, action] += alpha * (target - vals[idx2, action])
             else:
@@ -173,17 +245,62 @@ def train(rng, n_episodes, fixed_grid, fixed_row, fixed_col, use_fixed,
                     idx2 = find(slots, keys, key2, shift)
                     boot = _max4(vals, idx2)
                 if idx < 0:
-                    idx, slots, keys, vals, count, shift = insert(slots, keys, vals, count,
-                                                                  shift, key)
+                    idx = _insert(slots, keys, vals, count, shift, key)
+                    count += 1
                     if key2 == key:
                         idx2 = idx
                 vals[idx, action] += alpha * (reward + gamma * boot - vals[idx, action])
             key, idx = key2, idx2
             if terminated or truncated:
                 break
-        out_return[ep] = total
-        out_rescued[ep] = start - left
-        out_steps[ep] = steps
-        out_battery[ep] = battery <= 0
-        epsilon = max(epsilon_min, epsilon * epsilon_decay)
-    return slots, keys, vals, count, shift, epsilon
+        episode[_ACTIVE] = 0
+        curve.returns[ep] = total
+        curve.rescued[ep] = start - left
+        curve.steps[ep] = steps
+        curve.battery_out[ep] = battery <= 0
+        epsilon = max(learner.epsilon_min, epsilon * learner.epsilon_decay)
+        alpha = max(learner.alpha_min, alpha * learner.alpha_decay)
+        ep += 1
+    episode[_EP] = ep
+    meta[0] = count
+    rates[0], rates[1] = epsilon, alpha
+    return _DONE
+
+
+def _grown_slots(n_slots, count, episodes_done, n_episodes):
+    """The next slot-array size: room for the rows the run will likely hold by its end (new rows
+    per episode so far, times the episodes left), between 2 and 8 times the current size.
+    Doubling alone meant about twenty rehashes of a growing table in the thesis's run; a table
+    sized for the whole run from the start trained 10-20% faster. The layout of the slots
+    changes nothing else."""
+    expect = count + 1.1 * count / max(episodes_done, 1) * (n_episodes - episodes_done)
+    grown = 2 * n_slots
+    while grown < 8 * n_slots and MAX_LOAD * grown < expect:
+        grown *= 2
+    return grown
+
+
+def train(rng, n_episodes, world, learner, table, curve, rates):
+    """Run ``n_episodes`` of epsilon-greedy Q-learning; curve rows go to ``curve``'s arrays.
+
+    ``world``, ``learner``, ``table``, ``curve``, ``rates`` are the named groups above. Returns
+    ``(table, rates)``: the new ``Table`` and the ``Rates`` to carry on with.
+    """
+    slots, keys, vals, count, shift = table
+    meta = np.array([count, shift], dtype=np.int64)
+    episode = np.zeros(11, dtype=np.int64)
+    state = np.array([rates.epsilon, rates.alpha, 0.0])
+    grid = np.empty_like(world.fixed_grid)
+    while _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, state,
+               grid, curve) == _GROW:
+        count = int(meta[0])
+        if count + _PER_STEP > keys.size:
+            size = max(2 * keys.size, count + _PER_STEP, 16)
+            new_keys, new_vals = np.empty(size, np.int64), np.empty((size, vals.shape[1]))
+            new_keys[:count], new_vals[:count] = keys[:count], vals[:count]
+            keys, vals = new_keys, new_vals
+        if count + _PER_STEP > MAX_LOAD * slots.size:
+            slots, meta[1] = _rehash(keys, count, _grown_slots(
+                slots.size, count, int(episode[_EP]), n_episodes))
+    return Table(slots, keys, vals, int(meta[0]), int(meta[1])), \
+        Rates(float(state[0]), float(state[1]))

@@ -1,20 +1,34 @@
 """The plain-Python reference of the ``qtable`` learner: the real Gymnasium environment, a dict.
 
-It drives ``DisasterZoneEnv`` through ``StateKeyObservation`` with the generic loop of
+It drives ``DisasterZoneEnv`` through ``StateKeyObservation`` (the state view) or
+``SymbolicObservation`` + ``FeatureCodeObservation`` (the feature view) with the generic loop of
 ``agents.tabular``; the compiled learner must produce the very same table from the same seed.
-Also the baseline of ``benchmarks/train_speed.py``.
 """
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
+from gymnasium import spaces
 
 from agents.base import CURVE_COLUMNS
 from agents.tabular import q_learning
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
-from dzenv.wrappers import StateKeyObservation
+from dzenv.features import FEATURE_SIZES, feature_codes
+from dzenv.wrappers import StateKeyObservation, SymbolicObservation
+
+
+class FeatureCodeObservation(gym.ObservationWrapper):
+    """A ``Discrete`` observation: the mixed-radix code of ``SymbolicObservation``'s features."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.observation_space = spaces.Discrete(int(np.prod(FEATURE_SIZES)))
+
+    def observation(self, obs):
+        return int(feature_codes(np.asarray(obs)[None])[0])
 
 
 def _dz_columns(first: dict, last: dict) -> tuple:
@@ -24,14 +38,23 @@ def _dz_columns(first: dict, last: dict) -> tuple:
 def train_reference(env_config: EnvConfig, n_episodes: int, seed: int = 0, *,
                     alpha: float = 0.1, gamma: float = 0.99, epsilon: float = 0.1,
                     epsilon_decay: float = 1.0, epsilon_min: float = 0.0,
-                    faithful: bool = False, rng: np.random.Generator | None = None):
-    """Returns ``(q, curve)``: ``q`` maps packed keys (``dzenv.keys``; without battery when
-    ``faithful``) to float64[4] Q-vectors; ``curve`` has ``agents.base.CURVE_COLUMNS``."""
-    env = StateKeyObservation(DisasterZoneEnv(**env_config.kwargs()), with_battery=not faithful)
+                    faithful: bool = False, rng: np.random.Generator | None = None,
+                    view: str = "state", alpha_decay: float = 1.0, alpha_min: float = 0.0):
+    """Returns ``(q, curve)``: ``q`` maps keys (``view`` "state": packed keys of
+    ``dzenv.keys``, without battery when ``faithful``; "features": feature codes) to float64[4]
+    Q-vectors; ``curve`` has ``agents.base.CURVE_COLUMNS``."""
+    base = DisasterZoneEnv(**env_config.kwargs())
+    if view == "features":
+        env = FeatureCodeObservation(SymbolicObservation(base))
+    elif view == "state":
+        env = StateKeyObservation(base, with_battery=not faithful)
+    else:
+        raise ValueError(f"view must be 'state' or 'features', got {view!r}")
     q, rows, _ = q_learning(
         env, n_episodes, np.random.default_rng(seed) if rng is None else rng, alpha=alpha,
         gamma=gamma, epsilon=epsilon, epsilon_decay=epsilon_decay, epsilon_min=epsilon_min,
-        post_step_update=faithful, episode_info=_dz_columns)
+        post_step_update=faithful, episode_info=_dz_columns, alpha_decay=alpha_decay,
+        alpha_min=alpha_min)
     curve = pd.DataFrame([(ep, ret, resc, steps, out) for ep, ret, steps, _, resc, out in rows],
                          columns=list(CURVE_COLUMNS))
     return q, curve

@@ -11,7 +11,8 @@ exploration; per step ``rng.random() < epsilon``, then ``rng.integers(0, n_actio
 exploring, else the greedy action (ties to the lowest index). A state enters the table only
 when its row is updated; looking up an absent state reads zeros (the Q initialisation), which
 changes no action or value compared with inserting it. Bootstrap on truncation, not on
-termination. Epsilon decays once per episode: ``max(epsilon_min, epsilon * epsilon_decay)``.
+termination. Epsilon decays once per episode: ``max(epsilon_min, epsilon * epsilon_decay)``;
+alpha likewise with ``alpha_decay`` and ``alpha_min`` (off by default).
 """
 
 from __future__ import annotations
@@ -35,11 +36,14 @@ def check_discrete(env: gym.Env) -> tuple[int, int]:
     return int(obs.n), int(act.n)
 
 
-def check_rates(alpha, gamma, epsilon, epsilon_decay, epsilon_min) -> None:
+def check_rates(alpha, gamma, epsilon, epsilon_decay, epsilon_min, alpha_decay=1.0,
+                alpha_min=0.0) -> None:
     for name, value, low, high in (("alpha", alpha, 0.0, 1.0), ("gamma", gamma, 0.0, 1.0),
                                    ("epsilon", epsilon, 0.0, 1.0),
                                    ("epsilon_decay", epsilon_decay, 0.0, 1.0),
-                                   ("epsilon_min", epsilon_min, 0.0, 1.0)):
+                                   ("epsilon_min", epsilon_min, 0.0, 1.0),
+                                   ("alpha_decay", alpha_decay, 0.0, 1.0),
+                                   ("alpha_min", alpha_min, 0.0, 1.0)):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"{name} must be a number in [{low}, {high}], got {value!r}")
         if not low <= value <= high or (name == "alpha" and value == 0):
@@ -50,8 +54,11 @@ def check_rates(alpha, gamma, epsilon, epsilon_decay, epsilon_min) -> None:
 def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha: float,
                gamma: float, epsilon: float, epsilon_decay: float = 1.0,
                epsilon_min: float = 0.0, q: dict | None = None, post_step_update: bool = False,
-               episode_info: Callable[[dict, dict], tuple] | None = None):
+               episode_info: Callable[[dict, dict], tuple] | None = None,
+               alpha_decay: float = 1.0, alpha_min: float = 0.0):
     """Train for ``n_episodes``; returns ``(q, rows, epsilon)``.
+
+    ``alpha`` decays like epsilon, once per episode: ``max(alpha_min, alpha * alpha_decay)``.
 
     ``post_step_update`` updates the row of the state *after* the step (bootstrapping from it
     too), as the thesis's listing does. ``episode_info(first_info, last_info)`` gives extra
@@ -97,6 +104,7 @@ def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha
         extra = episode_info(first, info) if episode_info else ()
         rows.append((episode, total, steps, bool(terminated), *extra))
         epsilon = max(epsilon_min, epsilon * epsilon_decay)
+        alpha = max(alpha_min, alpha * alpha_decay)
     return q, rows, epsilon
 
 

@@ -2,8 +2,9 @@
 
 ``QTableAgent.learn`` delegates here when its ``top_level`` is "stochastic" or "weighted".
 Every step: observe x, choose an action (below), step, Q-update the bottom level (the same
-update as ``agents.qtable_fast``, faithful or not), then feed the step to RER with the TD test
-computed from the Q-values before the update. Action choice:
+update as ``agents.qtable_fast``, faithful or not, keyed on the agent's ``view``: the packed
+state or the feature code), then feed the step to RER with the TD test computed from the
+Q-values before the update. Action choice:
 
 - with probability epsilon (the agent's schedule) a uniform random action: the bottom level's
   own exploration, drawn exactly as plain ``qtable`` draws it;
@@ -28,7 +29,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from agents.base import CURVE_COLUMNS
-from dzenv.features import symbolic_features
+from dzenv.features import feature_code, symbolic_features
 from dzenv.layout import parse_map
 from dzenv.world import count_survivors, is_terminal, sample_layout, step_world
 from extractors.rer import store_ruleset
@@ -92,9 +93,12 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
         raise ValueError(f"top_level must be 'stochastic' or 'weighted', got {mode!r}")
     tl, rer_params = two_level_params(agent)
     cfg, p = agent.env_config, agent.params
-    alpha, gamma = float(p["alpha"]), float(p["gamma"])
+    gamma = float(p["gamma"])
     eps_decay, eps_min = float(p["epsilon_decay"]), float(p["epsilon_min"])
+    alpha_decay, alpha_min = float(p["alpha_decay"]), float(p["alpha_min"])
     epsilon = float(getattr(agent, "_epsilon", p["epsilon"]))
+    alpha = float(getattr(agent, "_alpha", p["alpha"]))
+    on_features = agent.view == "features"
     faithful = bool(agent.faithful)
     rng = agent.rng
     top_rng = getattr(agent, "_top_rng", None) or np.random.default_rng(
@@ -117,8 +121,8 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
         battery, steps, total = cfg.max_battery, 0, 0.0
         left = start = int(count_survivors(grid))
         key = agent.key_of(grid, row, col, battery)
+        codes = symbolic_features(grid, row, col, battery, cfg.max_battery)
         while True:
-            codes = symbolic_features(grid, row, col, battery, cfg.max_battery)
             qx = q.get(key)
             if rng.random() < epsilon:
                 action = int(rng.integers(0, 4))
@@ -132,7 +136,11 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
             total += reward
             terminated = bool(is_terminal(left, battery))
             truncated = steps >= cfg.step_limit
-            key2 = agent.key_of(grid, row, col, min(battery, cap))
+            # Under v1 the battery never exceeds the cap, and above max_battery every level
+            # reads "high": the features of the clipped battery are the features of the true one.
+            codes2 = symbolic_features(grid, row, col, battery, cfg.max_battery)
+            key2 = int(feature_code(codes2)) if on_features else \
+                agent.key_of(grid, row, col, min(battery, cap))
             qy = q.get(key2)
             # RER's TD test on the values before this step's update, as Sun's loop orders it.
             q_xa = 0.0 if qx is None else qx[action]
@@ -140,17 +148,19 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
             store.observe(codes, action,
                           bool(store.is_positive(reward, q_xa, max_qy, terminated)))
             _q_update(q, key, key2, action, reward, terminated, alpha, gamma, faithful)
-            key = key2
+            key, codes = key2, codes2
             if terminated or truncated:
                 break
         n_steps += steps
         store.end_episode()
         rows.append((total, start - left, steps, battery <= 0))
         epsilon = max(eps_min, epsilon * eps_decay)
+        alpha = max(alpha_min, alpha * alpha_decay)
 
     keys = np.fromiter(q.keys(), dtype=np.int64, count=len(q))
     agent.set_q_table(keys, np.array(list(q.values()), dtype=np.float64).reshape(-1, 4))
     agent._epsilon = epsilon
+    agent._alpha = alpha
     agent._top_rng = top_rng
     agent.rer_ = store
     agent.rer_rules_ = store_ruleset(

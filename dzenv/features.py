@@ -152,6 +152,15 @@ FEATURE_SIZES = np.array([len(f.values) for f in FEATURES], dtype=np.int64)
 _RADIX = np.concatenate([[1], np.cumprod(FEATURE_SIZES)[:-1]])
 
 
+@njit(cache=True)
+def feature_code(features):
+    """``feature_codes`` of one feature vector, for compiled loops (the feature-keyed Q-table)."""
+    code = 0
+    for i in range(features.size - 1, -1, -1):
+        code = code * FEATURE_SIZES[i] + features[i]
+    return code
+
+
 def feature_codes(features: np.ndarray) -> np.ndarray:
     """One integer per feature row (mixed radix): millions of states share a few thousand rows,
     so whatever depends on the features alone can be computed once per distinct code."""

@@ -79,7 +79,7 @@ def test_tampered_keys_refused(saved_qtable):
 
 def test_table_for_another_config_refused(saved_qtable):
     meta = json.loads((saved_qtable / "agent.json").read_text())
-    meta["env"]["max_battery"] = 9
+    meta["env"]["size"] += 1  # a state or feature table: its grid shape is recorded
     (saved_qtable / "agent.json").write_text(json.dumps(meta))
     with pytest.raises(AgentFileError, match="n_battery"):
         load_agent(saved_qtable)

@@ -1,5 +1,6 @@
 """The compiled Q-learner: agreement with the plain-Python reference, determinism, accessors."""
 
+import json
 import sys
 import types
 
@@ -7,12 +8,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from agents import make_agent
+from agents import load_agent, make_agent
+from agents.base import AgentFileError
 from agents.evaluate import evaluate_agent
 from agents.oracle import OracleAgent
 from agents.qtable import QTableAgent
 from agents.qtable_reference import train_reference
+from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.env import DisasterZoneEnv
+from dzenv.features import feature_codes
+from dzenv.wrappers import SymbolicObservation
+from extractors.experience import collect_experience
 
 SMALL_MAP = "A . S\n. X .\nS C ."
 
@@ -28,7 +35,7 @@ def assert_same_table(agent, q):
 @pytest.mark.parametrize("faithful", [False, True])
 def test_fast_and_reference_agree(rules, faithful):
     cfg = EnvConfig(rules=rules)
-    agent = QTableAgent(cfg, seed=7, faithful=faithful, epsilon=0.3)
+    agent = QTableAgent(cfg, seed=7, view="state", faithful=faithful, epsilon=0.3)
     curve = agent.learn(300)
     q, ref_curve = train_reference(cfg, 300, seed=7, faithful=faithful, epsilon=0.3)
     assert len(q) > 1000
@@ -36,12 +43,28 @@ def test_fast_and_reference_agree(rules, faithful):
     pd.testing.assert_frame_equal(curve, ref_curve, check_dtype=False)
 
 
-def test_agree_on_fixed_layout_with_epsilon_decay():
+@pytest.mark.parametrize("rules", ["v1", "thesis"])
+def test_fast_and_reference_agree_on_the_feature_view(rules):
+    cfg = EnvConfig(rules=rules)
+    rates = dict(alpha=0.3, gamma=0.95, epsilon=0.3, epsilon_decay=0.995, epsilon_min=0.05,
+                 alpha_decay=0.99, alpha_min=0.02)
+    agent = QTableAgent(cfg, seed=7, view="features", **rates)
+    assert agent.view == "features" and not agent.faithful
+    curve = agent.learn(300)
+    q, ref_curve = train_reference(cfg, 300, seed=7, view="features", **rates)
+    assert len(q) > 500
+    assert_same_table(agent, q)
+    pd.testing.assert_frame_equal(curve, ref_curve, check_dtype=False)
+
+
+@pytest.mark.parametrize("view", ["state", "features"])
+def test_agree_on_fixed_layout_with_epsilon_decay(view):
     cfg = EnvConfig(layout=SMALL_MAP, max_battery=8, max_steps=20)
-    agent = QTableAgent(cfg, seed=1, epsilon=0.9, epsilon_decay=0.99, epsilon_min=0.05)
+    rates = dict(alpha=0.1, gamma=0.99, epsilon=0.9, epsilon_decay=0.99, epsilon_min=0.05,
+                 alpha_decay=0.995, alpha_min=0.05)
+    agent = QTableAgent(cfg, seed=1, view=view, **rates)
     curve = agent.learn(400)
-    q, ref = train_reference(cfg, 400, seed=1, epsilon=0.9, epsilon_decay=0.99,
-                             epsilon_min=0.05)
+    q, ref = train_reference(cfg, 400, seed=1, view=view, **rates)
     assert_same_table(agent, q)
     pd.testing.assert_frame_equal(curve, ref, check_dtype=False)
 
@@ -78,11 +101,12 @@ def test_progress_bar_chunks_give_the_same_run(monkeypatch):
 
 
 def test_keys_hold_the_battery_only_outside_faithful_mode():
-    v1 = QTableAgent(EnvConfig(), seed=0)
+    v1 = QTableAgent(EnvConfig(), seed=0, view="state")
     thesis = QTableAgent(EnvConfig(rules="thesis"), seed=0)
     assert not v1.faithful and v1.n_battery == 21
     assert thesis.faithful and thesis.n_battery == 1
-    assert QTableAgent(EnvConfig(rules="thesis"), faithful=False).n_battery == 321
+    assert QTableAgent(EnvConfig(rules="thesis"), faithful=False,
+                       view="state").n_battery == 321
     for agent in (v1, thesis):
         agent.learn(50)
         states = agent.visited_states()
@@ -93,7 +117,7 @@ def test_keys_hold_the_battery_only_outside_faithful_mode():
 
 
 def test_set_q_table_and_lookups():
-    agent = QTableAgent(EnvConfig(layout=SMALL_MAP, max_battery=5), seed=0)
+    agent = QTableAgent(EnvConfig(layout=SMALL_MAP, max_battery=5), seed=0, view="state")
     grid = np.array([[0, 0, 2], [0, 1, 0], [2, 3, 0]], dtype=np.int8)
     k1, k2 = agent.key_of(grid, 0, 0, 5), agent.key_of(grid, 0, 1, 4)
     agent.set_q_table([k1, k2], [[1, 2, 3, 4], [0, 0, -1, 0]])
@@ -113,6 +137,10 @@ def test_set_q_table_and_lookups():
 @pytest.mark.parametrize("params, match", [
     ({"faithful": "yes"}, "faithful"), ({"top_level": "both"}, "top_level"),
     ({"alpha": 0}, "alpha"), ({"epsilon": 1.5}, "epsilon"), ({"beta": 1}, "beta"),
+    ({"view": "pixels"}, "view must be one of auto, state, features; got 'pixels'"),
+    ({"view": "features", "faithful": True}, "view 'features'"),
+    ({"zero_rows": True}, "zero_rows applies"), ({"zero_rows": 1}, "zero_rows must be"),
+    ({"alpha_decay": 2.0}, "alpha_decay"),
 ])
 def test_bad_parameters_name_the_value(params, match):
     with pytest.raises(ValueError, match=match):
@@ -138,7 +166,98 @@ def test_top_level_delegates_to_two_level(monkeypatch):
 def test_qtable_reaches_the_oracle_return_on_a_small_layout():
     cfg = EnvConfig(layout=SMALL_MAP, max_battery=10, max_steps=30)
     best = OracleAgent(cfg).learn(1).iloc[0]
-    agent = QTableAgent(cfg, seed=0)
+    agent = QTableAgent(cfg, seed=0, view="state")
     agent.learn(3000)
     m = evaluate_agent(agent, n_episodes=1)
     assert m["mean_return"] == best["return"] and m["rescue_rate"] == 1.0
+
+
+def test_views_by_default():
+    assert QTableAgent(EnvConfig()).view == "features"
+    thesis = QTableAgent(EnvConfig(rules="thesis"))
+    assert thesis.view == "state" and thesis.faithful
+    assert thesis.params["alpha"] == 0.1 and thesis.params["epsilon_decay"] == 1.0
+    on_features = QTableAgent(EnvConfig(rules="thesis"), view="features")
+    assert not on_features.faithful
+    assert QTableAgent(EnvConfig(), view="state", alpha=0.3).params["alpha"] == 0.3
+
+
+def test_feature_key_is_the_code_of_the_symbolic_view():
+    cfg = EnvConfig()
+    agent = QTableAgent(cfg, seed=0)
+    env = SymbolicObservation(DisasterZoneEnv(**cfg.kwargs()))
+    rng = np.random.default_rng(3)
+    raws, codes = [], []
+    for episode in range(5):
+        obs, _ = env.reset(seed=episode)
+        for _ in range(30):
+            s = env.unwrapped.get_state()
+            raws.append({"grid": s.grid, "agent": np.array(s.agent_pos),
+                         "battery": np.array([s.battery])})
+            codes.append(int(feature_codes(obs[None])[0]))
+            assert agent.key_of(s.grid, *s.agent_pos, s.battery) == codes[-1]
+            obs, _, term, trunc, _ = env.step(int(rng.integers(0, 4)))
+            if term or trunc:
+                break
+    states = StateBatch.from_observations(raws)
+    np.testing.assert_array_equal(agent.state_keys(states), codes)
+
+
+def test_feature_view_is_deterministic_and_generalises_its_rows():
+    cfg = EnvConfig()
+    a, b = QTableAgent(cfg, seed=3), QTableAgent(cfg, seed=3)
+    pd.testing.assert_frame_equal(a.learn(400), b.learn(400))
+    np.testing.assert_array_equal(a.table_keys(), b.table_keys())
+    np.testing.assert_array_equal(a.table_q_values(), b.table_q_values())
+    assert a.visited_states() is None
+    # Extractors roll out instead: every rolled-out state reads its code's row.
+    exp = collect_experience(a, cfg, n_episodes=5, seed=0)
+    assert len(exp.states) > 0 and exp.extra["n_table_states"] == 0
+    rows = a.q_table_dict()
+    keys = a.state_keys(exp.states)
+    expect = np.array([rows.get(int(k), np.zeros(4)) for k in keys])
+    np.testing.assert_array_equal(exp.q_values, expect)
+
+
+def test_feature_table_save_load_and_views_kept_apart(tmp_path):
+    cfg = EnvConfig()
+    agent = QTableAgent(cfg, seed=1)
+    agent.learn(200)
+    agent.save(tmp_path / "f")
+    with np.load(tmp_path / "f" / "q_table.npz", allow_pickle=False) as z:
+        assert str(z["view"]) == "features"
+    loaded = load_agent(tmp_path / "f")
+    assert loaded.view == "features"
+    np.testing.assert_array_equal(loaded.table_keys(), agent.table_keys())
+    np.testing.assert_array_equal(loaded.table_q_values(), agent.table_q_values())
+    states = StateBatch.from_observations(
+        [DisasterZoneEnv(**cfg.kwargs()).reset(seed=i)[0] for i in range(20)])
+    np.testing.assert_array_equal(loaded.action_values(states), agent.action_values(states))
+    # A state table must not load as a feature table (nor the other way round).
+    state = QTableAgent(cfg, seed=1, view="state")
+    state.learn(20)
+    state.save(tmp_path / "s")
+    meta_path = tmp_path / "s" / "agent.json"
+    meta = json.loads(meta_path.read_text())
+    meta["params"]["view"] = "features"
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(AgentFileError, match="view 'state'"):
+        load_agent(tmp_path / "s")
+    # Tables written before views existed hold state keys.
+    with np.load(tmp_path / "f" / "q_table.npz") as z:
+        old = {k: z[k] for k in ("keys", "values", "shape")}
+    np.savez(tmp_path / "f" / "q_table.npz", **old)
+    with pytest.raises(AgentFileError, match="view 'features'"):
+        load_agent(tmp_path / "f")
+
+
+def test_zero_rows_add_only_the_listings_zero_rows():
+    cfg = EnvConfig(rules="thesis")
+    plain = QTableAgent(cfg, seed=4)
+    listing = QTableAgent(cfg, seed=4, zero_rows=True)
+    pd.testing.assert_frame_equal(plain.learn(300), listing.learn(300))
+    p, z = plain.q_table_dict(), listing.q_table_dict()
+    assert set(p) < set(z)
+    for k, v in z.items():
+        np.testing.assert_array_equal(v, p.get(k, np.zeros(4)))
+    assert not any(np.any(z[k]) for k in set(z) - set(p))

@@ -7,6 +7,7 @@ import pytest
 from agents import load_agent, make_agent
 from agents.base import CURVE_COLUMNS
 from agents.two_level import TWO_LEVEL_DEFAULTS, load_top_level, save_top_level
+from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from extractors.formats import to_json
 
@@ -84,3 +85,32 @@ def test_rules_survive_save_and_load(tmp_path):
     loaded = load_agent(tmp_path / "a")
     load_top_level(loaded, tmp_path / "a")
     assert to_json(loaded.rer_rules_) == to_json(agent.rer_rules_)
+
+
+def test_on_the_feature_key_without_rules_it_is_plain_feature_qtable():
+    plain = make_agent("qtable", TINY, seed=5, view="features", epsilon_decay=0.99,
+                       alpha_decay=0.995)
+    c1 = plain.learn(200)
+    both = make_agent("qtable", TINY, seed=5, view="features", epsilon_decay=0.99,
+                      alpha_decay=0.995, top_level="stochastic")
+    both.params["two_level"] = {"p_rules": 0.0}
+    c2 = both.learn(200)
+    assert both.view == "features" and both.visited_states() is None
+    assert np.array_equal(plain.table_keys(), both.table_keys())
+    assert np.array_equal(plain.table_q_values(), both.table_q_values())
+    pd.testing.assert_frame_equal(c1, c2, check_dtype=False)
+
+
+@pytest.mark.parametrize("mode", ["stochastic", "weighted"])
+def test_runs_on_the_feature_key(mode):
+    agent = make_agent("qtable", TINY, seed=0, view="features", top_level=mode)
+    curve = agent.learn(300)
+    assert len(curve) == 300 and agent.top_level_share_ > 0 and len(agent.rer_rules_) > 0
+    # The bottom level's rows are feature codes, which any state of the same features reads.
+    assert agent.table_keys().max() < agent.key_space
+    states = StateBatch.from_maps(["A . S\n. X .\nS . C", ". A S\n. X .\nS C ."], [8, 3])
+    keys = [agent.key_of(states.grids[i], states.rows[i], states.cols[i], states.batteries[i])
+            for i in range(2)]
+    rows = agent.q_table_dict()
+    np.testing.assert_array_equal(agent.action_values(states),
+                                  [rows.get(k, np.zeros(4)) for k in keys])

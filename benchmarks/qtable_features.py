@@ -1,0 +1,128 @@
+"""The feature-keyed ``qtable`` over seeds: greedy and epsilon-0.05 rescue on held-out layouts.
+
+    python -m benchmarks.qtable_features                          # class defaults, seeds 0..4
+    python -m benchmarks.qtable_features --seeds 0 1 --episodes 500000 --set alpha=0.05 \\
+        --set epsilon_decay=0.999995 --checkpoints 4
+
+Each seed trains a fresh agent (one core) on the thesis preset's layout sizes (``EnvConfig()``,
+v1 unless ``--rules``), then plays ``evaluate_policy(agent.predict, cfg, --eval-episodes,
+seed=s)`` greedily and with epsilon 0.05 (a seeded wrapper). ``--checkpoints K`` also evaluates
+after each K-th of the budget (greedy only), to show whether the policy has settled. Prints one
+row per seed and the mean with a 95% bootstrap interval over seeds (``benchmarks.stats``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from agents import make_agent
+from agents.evaluate import evaluate_policy
+from benchmarks.stats import bootstrap_ci
+from dzenv.config import EnvConfig
+
+EVAL_EPSILON = 0.05
+
+
+def epsilon_policy(policy, epsilon: float, seed: int):
+    """``policy`` with a uniformly random action instead at rate ``epsilon`` (seeded)."""
+    rng = np.random.default_rng([int(seed), 0xE95])
+
+    def act(states):
+        actions = np.asarray(policy(states), dtype=np.int64).copy()
+        explore = rng.random(len(actions)) < epsilon
+        actions[explore] = rng.integers(0, 4, size=int(explore.sum()))
+        return actions
+
+    return act
+
+
+def _value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def run_seed(cfg, seed, episodes, params, eval_episodes, checkpoints) -> dict:
+    agent = make_agent("qtable", cfg, seed=seed, **params)
+    parts = [episodes // checkpoints] * checkpoints
+    parts[-1] += episodes - sum(parts)
+    train_s, marks = 0.0, []
+    for part in parts:
+        t0 = time.perf_counter()
+        agent.learn(part)
+        train_s += time.perf_counter() - t0
+        if checkpoints > 1:
+            marks.append(evaluate_policy(agent.predict, cfg, eval_episodes,
+                                         seed=seed)["rescue_rate"])
+    greedy = evaluate_policy(agent.predict, cfg, eval_episodes, seed=seed)
+    noisy = evaluate_policy(epsilon_policy(agent.predict, EVAL_EPSILON, seed), cfg,
+                            eval_episodes, seed=seed)
+    return {"seed": seed, "train_s": train_s, "rows": agent.n_states,
+            "greedy": greedy["rescue_rate"], "greedy_return": greedy["mean_return"],
+            "eps": noisy["rescue_rate"], "eps_return": noisy["mean_return"],
+            "checkpoints": marks, "view": agent.view}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--episodes", type=int, default=None,
+                    help="training episodes (default: the thesis preset's qtable budget)")
+    ap.add_argument("--rules", choices=["v1", "thesis"], default="v1")
+    ap.add_argument("--eval-episodes", type=int, default=1000)
+    ap.add_argument("--checkpoints", type=int, default=1)
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a qtable parameter, e.g. alpha=0.05 (JSON value)")
+    args = ap.parse_args(argv)
+    params = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep:
+            print(f"qtable_features: --set wants NAME=VALUE, got {item!r}", file=sys.stderr)
+            return 2
+        params[name] = _value(value)
+    if args.episodes is None:
+        from benchmarks.config import load_presets
+
+        args.episodes = int(load_presets()["thesis"]["agents"]["qtable"]["budget"])
+    if args.episodes < 1 or args.checkpoints < 1 or args.eval_episodes < 1:
+        print("qtable_features: --episodes, --checkpoints and --eval-episodes must be >= 1",
+              file=sys.stderr)
+        return 2
+    cfg = EnvConfig(rules=args.rules)
+    try:
+        make_agent("qtable", cfg, **params)
+    except ValueError as exc:
+        print(f"qtable_features: {exc}", file=sys.stderr)
+        return 2
+    print(f"qtable {params or '(class defaults)'}, {args.episodes:,} episodes, rules "
+          f"{args.rules}, {args.eval_episodes} held-out layouts per seed")
+    print("| seed | view | train s | rows | greedy rescue | eps 0.05 rescue | greedy return | "
+          "eps 0.05 return | greedy at checkpoints |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    recs = []
+    for seed in args.seeds:
+        r = run_seed(cfg, seed, args.episodes, params, args.eval_episodes, args.checkpoints)
+        recs.append(r)
+        marks = " ".join(f"{m:.3f}" for m in r["checkpoints"]) or "-"
+        print(f"| {seed} | {r['view']} | {r['train_s']:.1f} | {r['rows']:,} | "
+              f"{r['greedy']:.3f} | {r['eps']:.3f} | {r['greedy_return']:.1f} | "
+              f"{r['eps_return']:.1f} | {marks} |", flush=True)
+    cells = []
+    for name in ("train_s", "greedy", "eps", "greedy_return", "eps_return"):
+        point, low, high = bootstrap_ci([r[name] for r in recs])
+        digits = 1 if name in ("train_s", "greedy_return", "eps_return") else 3
+        cells.append(f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]")
+    print(f"| mean [95% CI] | | {cells[0]} | | {cells[1]} | {cells[2]} | {cells[3]} | "
+          f"{cells[4]} | |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
