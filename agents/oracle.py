@@ -1,18 +1,27 @@
 """``oracle``: an exact planner for the layout at hand, the ceiling every learner is measured by.
 
 Dynamic programming over (agent cell, rescued-survivor subset, battery, steps left), with the
-transitions of ``dzenv.world.step_world`` tabulated once per layout. The objective is
-lexicographic: the most survivors rescued within the battery and step limits first, the highest
-(undiscounted) return second. Both live in one number::
+transitions of ``dzenv.world.step_world`` tabulated once per layout. It plans for the steps
+actually left, ``max_steps - states.steps`` (a state whose step count is unknown, -1, is read as
+the start of an episode): a step-limited task is not Markov without the time left, and a
+planner that assumes a fresh budget at every step may postpone a rescue for ever.
 
-    value = BIG * survivors_rescued + return,  BIG = 10**ceil(log10(max_steps * spread + 1))
+Two objectives (``objective=``), each one number per action:
 
-where ``spread`` bounds the difference between any two one-step rewards, so that BIG exceeds the
-difference between any two episode returns and one more rescue always outweighs any return.
-``action_values(states)`` are these values for each action, assuming the step budget of a fresh
-episode (``steps_left=max_steps``) unless ``steps_left`` is given; the agent's own episodes
-(``learn``) pass the true steps left. Solutions are cached per static layout (obstacles,
-chargers) and survivor set; a state whose survivors are a subset of a cached set reuses it.
+- ``"rescue"`` (default), lexicographic: the most survivors rescued; among those, the earliest
+  rescues (the largest sum, over the rescues, of the steps left when each happened, so that a
+  rescue made earlier never loses to the same rescue made later); then the highest return::
+
+      value = A * rescued + B * sum(steps left at each rescue) + return
+
+  ``B`` exceeds twice the widest gap between two returns and ``A`` twice the widest gap of the
+  two lower terms together (``lexicographic_constants``), so that each term outranks all
+  below it and ``decode`` recovers the three from the value.
+- ``"return"``: the highest undiscounted return, the ceiling of any reward-maximising learner.
+
+Solutions are cached per static layout (obstacles, chargers) and survivor set; a state whose
+survivors are a subset of a cached set reuses it. ``V`` covers every number of steps left, so
+one plan serves a whole episode.
 """
 
 from __future__ import annotations
@@ -34,14 +43,39 @@ from dzenv.world import (
     step_world,
 )
 
+OBJECTIVES = ("rescue", "return")
 _CACHE_BYTES = 1024 * 2**20
+# The most recent layouts stay cached even beyond the byte budget: an evaluation plays 64
+# layouts in lockstep (``agents.evaluate``) and would otherwise re-plan each of them at every
+# step under thesis rules (~73 MB a plan: 64 plans are ~4.7 GB).
+_KEEP_PLANS = 64
+# Values stay below 2**52 so that the return term keeps sub-unit resolution next to A * rescued.
+_MAX_VALUE = 2.0**52
 
 
-def big_constant(max_steps: int, max_battery: int, battery_cap: int, rewards) -> float:
-    # One reward lies in [min(obstacle, move) - max_battery, rescue + battery_cap - max_battery].
-    move, obstacle, rescue = rewards
-    spread = max(rescue, move, obstacle) - min(obstacle, move, rescue) + battery_cap
-    return float(10 ** math.ceil(math.log10(max_steps * spread + 1)))
+def return_width(max_steps: int, max_battery: int, battery_cap: int, rewards) -> float:
+    """An upper bound on the gap between the returns of any two (partial) episodes.
+
+    One step pays ``base - (max_battery - battery)`` with ``base`` one of the three constants
+    and the battery after the step in ``0..battery_cap``; an episode sums up to ``max_steps``
+    of these, possibly none (a state that is already terminal), so 0 is in the range too.
+    """
+    lo = min(rewards) - max_battery
+    hi = max(rewards) - max_battery + battery_cap
+    return max_steps * (max(hi, 0.0) - min(lo, 0.0))
+
+
+def _power_of_ten_above(x: float) -> float:
+    return float(10 ** max(0, math.ceil(math.log10(x + 1))))
+
+
+def lexicographic_constants(max_steps: int, max_battery: int, battery_cap: int, rewards,
+                            n_survivors: int) -> tuple[float, float]:
+    """``(A, B)`` of the rescue objective: powers of ten, so that values read in decimal."""
+    width = return_width(max_steps, max_battery, battery_cap, rewards)
+    b = _power_of_ten_above(2 * width)
+    a = _power_of_ten_above(2 * (b * n_survivors * max_steps + b))
+    return a, b
 
 
 @njit(cache=True)
@@ -80,11 +114,13 @@ def _transitions(grid, surv_rows, surv_cols, max_battery, battery_cap, thesis, r
 
 
 @njit(cache=True)
-def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, k, max_steps, big):
-    """``V[t, cell, mask, battery]``: the best value with ``t`` steps left."""
+def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, k, max_steps, big_a, big_b):
+    """``V[t, cell, mask, battery]``: the best value with ``t`` steps left. A rescue made with
+    ``t`` steps left earns ``big_a + big_b * t`` on top of its reward (0 and 0: return only)."""
     n_cells, n_masks, nb, _ = t_pos.shape
     v = np.zeros((max_steps + 1, n_cells, n_masks, nb))
     for t in range(1, max_steps + 1):
+        bonus = big_a + big_b * t
         for m in range(n_masks):
             left = k
             for j in range(k):
@@ -96,7 +132,7 @@ def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, k, max_steps, big):
                         continue
                     best = -np.inf
                     for a in range(4):
-                        q = (big * t_resc[p, m, b, a] + t_rew[p, m, b, a]
+                        q = (bonus * t_resc[p, m, b, a] + t_rew[p, m, b, a]
                              + v[t - 1, t_pos[p, m, b, a], t_mask[p, m, b, a], t_bat[p, m, b, a]])
                         if q > best:
                             best = q
@@ -104,50 +140,113 @@ def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, k, max_steps, big):
     return v
 
 
+@njit(cache=True)
+def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, v, k, cell, mask, battery, steps_left,
+            big_a, big_b):
+    """Play the plan greedily (ties to the lowest action, as ``predict``): rescued, return,
+    steps."""
+    rescued, total, steps = 0, 0.0, 0
+    for t in range(steps_left, 0, -1):
+        left = k
+        for j in range(k):
+            if mask & (1 << j):
+                left -= 1
+        if is_terminal(left, battery):
+            break
+        best, best_a = -np.inf, 0
+        for a in range(4):
+            q = ((big_a + big_b * t) * t_resc[cell, mask, battery, a]
+                 + t_rew[cell, mask, battery, a]
+                 + v[t - 1, t_pos[cell, mask, battery, a], t_mask[cell, mask, battery, a],
+                     t_bat[cell, mask, battery, a]])
+            if q > best:
+                best, best_a = q, a
+        rescued += t_resc[cell, mask, battery, best_a]
+        total += t_rew[cell, mask, battery, best_a]
+        steps += 1
+        cell, mask, battery = (t_pos[cell, mask, battery, best_a],
+                               t_mask[cell, mask, battery, best_a],
+                               t_bat[cell, mask, battery, best_a])
+    return rescued, total, steps
+
+
 class _Plan:
     """The solution for one static layout and survivor set."""
 
-    def __init__(self, grid, survivors, cfg, big):
+    def __init__(self, grid, survivors, cfg, big_a, big_b):
         self.survivors = survivors  # tuple of (row, col)
         rows = np.array([s[0] for s in survivors], dtype=np.int64)
         cols = np.array([s[1] for s in survivors], dtype=np.int64)
         self.t = _transitions(grid, rows, cols, cfg.max_battery, cfg.battery_cap, cfg.thesis,
-                                  cfg.rewards)
-        self.v = _solve(*self.t, len(survivors), cfg.max_steps, big)
-        self.big = big
+                              cfg.rewards)
+        self.big_a, self.big_b = big_a, big_b
+        self.v = _solve(*self.t, len(survivors), cfg.max_steps, big_a, big_b)
         self.nbytes = self.v.nbytes + sum(a.nbytes for a in self.t)
 
+    def mask(self, present) -> int:
+        return sum(1 << j for j, s in enumerate(self.survivors) if s not in present)
+
     def q(self, cell, present, battery, steps_left):
-        mask = sum(1 << j for j, s in enumerate(self.survivors) if s not in present)
         if steps_left <= 0:
             return np.zeros(4)
         t_pos, t_mask, t_bat, t_rew, t_resc = self.t
-        i = (cell, mask, battery)
-        return (self.big * t_resc[i] + t_rew[i]
+        i = (cell, self.mask(present), battery)
+        return ((self.big_a + self.big_b * steps_left) * t_resc[i] + t_rew[i]
                 + self.v[steps_left - 1, t_pos[i], t_mask[i], t_bat[i]])
+
+    def follow(self, cell, present, battery, steps_left):
+        return _follow(*self.t, self.v, len(self.survivors), cell, self.mask(present), battery,
+                       steps_left, self.big_a, self.big_b)
 
 
 @register_agent
 class OracleAgent(Agent):
-    """Exact lexicographic planner (survivors rescued, then return); needs no training.
+    """Exact planner for the steps left; ``objective`` ``"rescue"`` (most rescues, then the
+    earliest, then return) or ``"return"`` (highest return). Needs no training.
 
     ``learn(budget)`` plays ``budget`` episodes (seeds ``seed + i``) and returns their curve.
     """
 
     name = "oracle"
     budget_unit = "episodes"
-    defaults: dict = {}
+    defaults: dict = {"objective": "rescue"}
 
     def __init__(self, env_config, seed=0, **params):
         super().__init__(env_config, seed=seed, **params)
+        objective = self.params["objective"]
+        if not isinstance(objective, str) or objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}; "
+                             f"got {objective!r}")
         cfg = env_config
-        self.big = big_constant(cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards)
+        if cfg.max_steps is None:
+            raise ValueError("the oracle plans over the steps left and needs a step limit; "
+                             "got max_steps=None (give max_steps an integer)")
+        self.objective = objective
+        if objective == "rescue":
+            self.big_a, self.big_b = lexicographic_constants(
+                cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards, cfg.n_survivors)
+        else:
+            self.big_a, self.big_b = 0.0, 0.0
+        top = (self.big_a * cfg.n_survivors + self.big_b * cfg.n_survivors * cfg.max_steps
+               + return_width(cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards))
+        if top >= _MAX_VALUE:
+            raise ValueError(f"values up to {top:.3g} exceed the {_MAX_VALUE:.3g} that float64 "
+                             "holds exactly enough; use smaller rewards or fewer max_steps")
         self._cache: OrderedDict[bytes, list[_Plan]] = OrderedDict()
         self._cache_bytes = 0
 
+    @property
+    def big(self) -> float:
+        """The weight of one rescue (0 under the return objective)."""
+        return self.big_a
+
     def _plan(self, grid: np.ndarray) -> tuple[_Plan, frozenset]:
-        present = frozenset(zip(*np.nonzero(grid == SURVIVOR), strict=True))
-        present = frozenset((int(r), int(c)) for r, c in present)
+        present = frozenset((int(r), int(c)) for r, c in zip(*np.nonzero(grid == SURVIVOR),
+                                                                strict=True))
+        if len(present) > self.env_config.n_survivors:
+            # The lexicographic constants are sized for the configured number of survivors.
+            raise ValueError(f"a state holds {len(present)} survivors; the configuration has "
+                             f"at most {self.env_config.n_survivors}")
         static = np.where(grid == SURVIVOR, 0, grid).astype(np.int8)
         key = static.tobytes()
         plans = self._cache.get(key, [])
@@ -156,31 +255,49 @@ class OracleAgent(Agent):
                 self._cache.move_to_end(key)
                 return plan, present
         plan = _Plan(np.ascontiguousarray(grid, dtype=np.int8), tuple(sorted(present)),
-                     self.env_config, self.big)
+                     self.env_config, self.big_a, self.big_b)
         plans.append(plan)
         self._cache[key] = plans
         self._cache.move_to_end(key)
         self._cache_bytes += plan.nbytes
-        while self._cache_bytes > _CACHE_BYTES and len(self._cache) > 1:
+        while self._cache_bytes > _CACHE_BYTES and len(self._cache) > _KEEP_PLANS:
             _, old = self._cache.popitem(last=False)
             self._cache_bytes -= sum(p.nbytes for p in old)
         return plan, present
 
-    def action_values(self, states: StateBatch, steps_left=None) -> np.ndarray:
-        """``float64[N, 4]``: ``BIG * rescued + return`` of each action, then optimal play.
+    @staticmethod
+    def _by_layout(states: StateBatch) -> np.ndarray:
+        """State indices with each static layout's states together, so that a batch of many
+        layouts plans each once, whatever the cache keeps."""
+        if len(states) == 0:
+            return np.arange(0)
+        static = np.where(states.grids == SURVIVOR, 0, states.grids).reshape(len(states), -1)
+        return np.lexsort(static.T[::-1])
 
-        ``steps_left``: None (a fresh episode's ``max_steps``), an int, or int[N].
-        """
+    def steps_left(self, states: StateBatch, steps_left=None) -> np.ndarray:
+        """``int64[N]``: ``steps_left`` if given (an int or int[N]), else
+        ``max_steps - states.steps`` with unknown steps (-1) read as a fresh episode."""
         cfg = self.env_config
         n = len(states)
-        steps = np.broadcast_to(np.asarray(cfg.max_steps if steps_left is None else steps_left,
-                                           dtype=np.int64), (n,))
+        if steps_left is None:
+            if (states.steps > cfg.max_steps).any():
+                bad = states.steps[states.steps > cfg.max_steps][0]
+                raise ValueError(f"states.steps must lie in -1..{cfg.max_steps}, got {bad}")
+            return cfg.max_steps - states.known_steps()
+        steps = np.broadcast_to(np.asarray(steps_left, dtype=np.int64), (n,))
         if (steps < 0).any() or (steps > cfg.max_steps).any():
             raise ValueError(f"steps_left must lie in 0..{cfg.max_steps}, got "
                              f"{steps[(steps < 0) | (steps > cfg.max_steps)][0]}")
+        return steps
+
+    def action_values(self, states: StateBatch, steps_left=None) -> np.ndarray:
+        """``float64[N, 4]``: the objective's value of each action, then optimal play, for the
+        steps left (``steps_left``: None = from ``states.steps``, an int, or int[N])."""
+        cfg = self.env_config
+        steps = self.steps_left(states, steps_left)
         batteries = np.clip(states.known_batteries(cfg.max_battery), 0, cfg.battery_cap)
-        out = np.empty((n, 4))
-        for i in range(n):
+        out = np.empty((len(states), 4))
+        for i in self._by_layout(states):
             plan, present = self._plan(states.grids[i])
             cell = int(states.rows[i]) * cfg.n_cols + int(states.cols[i])
             out[i] = plan.q(cell, present, int(batteries[i]), int(steps[i]))
@@ -189,16 +306,48 @@ class OracleAgent(Agent):
     def act(self, states: StateBatch, steps_left=None) -> np.ndarray:
         return np.argmax(self.action_values(states, steps_left), axis=1).astype(np.int64)
 
+    def value(self, states: StateBatch, steps_left=None) -> np.ndarray:
+        """``float64[N]``: the optimal value of each state (0 once terminal or out of steps)."""
+        cfg = self.env_config
+        q = self.action_values(states, steps_left).max(axis=1)
+        over = (~(states.grids == SURVIVOR).any(axis=(1, 2))
+                | (states.known_batteries(cfg.max_battery) <= 0))
+        return np.where(over, 0.0, q)
+
+    def decode(self, value: float) -> tuple[int, int, float]:
+        """``(rescued, sum of steps left at the rescues, return)`` of a rescue-objective value."""
+        if self.objective != "rescue":
+            raise ValueError("decode reads rescue-objective values; this oracle's objective is "
+                             f"{self.objective!r}")
+        rescued = round(value / self.big_a)
+        rest = value - rescued * self.big_a
+        timing = round(rest / self.big_b)
+        return rescued, timing, rest - timing * self.big_b
+
+    def outcome(self, states: StateBatch, steps_left=None) -> np.ndarray:
+        """``float64[N, 3]``: (rescued, return, steps) of playing the plan greedily from each
+        state, as ``predict`` plays it (the rescue count under either objective)."""
+        cfg = self.env_config
+        steps = self.steps_left(states, steps_left)
+        batteries = np.clip(states.known_batteries(cfg.max_battery), 0, cfg.battery_cap)
+        out = np.empty((len(states), 3))
+        for i in self._by_layout(states):
+            plan, present = self._plan(states.grids[i])
+            cell = int(states.rows[i]) * cfg.n_cols + int(states.cols[i])
+            out[i] = plan.follow(cell, present, int(batteries[i]), int(steps[i]))
+        return out
+
     def best_value(self, grid, pos, battery=None, steps_left=None) -> tuple[int, float]:
-        """``(survivors rescued, return)`` of optimal play from a state."""
+        """``(survivors rescued, return)`` of optimal play from a state (the return objective:
+        the rescues of the plan that ``predict`` follows)."""
         cfg = self.env_config
         battery = cfg.max_battery if battery is None else battery
         batch = StateBatch(np.asarray(grid)[None], [pos[0]], [pos[1]], [battery])
-        value = float(self.action_values(batch, steps_left).max())
-        if steps_left == 0 or not (np.asarray(grid) == SURVIVOR).any() or battery <= 0:
-            return 0, 0.0
-        rescued = math.floor((value + self.big / 2) / self.big)
-        return rescued, value - rescued * self.big
+        value = float(self.value(batch, steps_left)[0])
+        if self.objective == "rescue":
+            rescued, _, ret = self.decode(value)
+            return rescued, ret
+        return int(self.outcome(batch, steps_left)[0, 0]), value
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
         if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 0:
@@ -211,8 +360,8 @@ class OracleAgent(Agent):
             while not done:
                 s = env.get_state()
                 batch = StateBatch(s.grid[None], [s.agent_pos[0]], [s.agent_pos[1]],
-                                   [s.battery])
-                action = int(self.act(batch, self.env_config.max_steps - s.steps)[0])
+                                   [s.battery], [s.steps])
+                action = int(self.predict(batch)[0])
                 _, reward, terminated, truncated, info = env.step(action)
                 total += reward
                 done = terminated or truncated
