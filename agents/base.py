@@ -65,6 +65,16 @@ class Agent(ABC):
         """Greedy actions, ties to the lowest action index (as ``np.argmax``)."""
         return np.argmax(self.action_values(states), axis=1).astype(np.int64)
 
+    def sample_actions(self, states: StateBatch, rng: np.random.Generator,
+                       epsilon: float = 0.05) -> np.ndarray:
+        """The exploring policy reported beside the greedy one: epsilon-greedy here (tabular and
+        value-based agents); a stochastic policy samples itself (PPO overrides this). Greedy
+        play on a partial view can loop forever where a little noise moves on."""
+        actions = np.asarray(self.predict(states), dtype=np.int64).copy()
+        explore = rng.random(len(actions)) < epsilon
+        actions[explore] = rng.integers(0, 4, size=int(explore.sum()))
+        return actions
+
     def visited_states(self) -> StateBatch | None:
         """States the agent stored while learning (a Q-table's keys), or None."""
         return None

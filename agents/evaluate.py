@@ -7,6 +7,8 @@ batch of states (a network or a rule set is far cheaper batched than called stat
 Per episode: return; rescue rate = survivors rescued / survivors at the start; success = all
 rescued; battery death = the battery ran out with survivors left; length = steps. Each mean
 comes with its sample standard deviation across episodes (``std_*``; 0 for one episode).
+Without a step limit (``max_steps=None``) an episode stops after ``agents.rollout.ROLLOUT_CAP``
+steps (or ``max_episode_steps``): a policy that camps on a charger still ends.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from agents.rollout import rollout
+from agents.rollout import episode_cap, rollout
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
@@ -49,12 +51,15 @@ def _check_actions(actions, n: int, who: str) -> np.ndarray:
 
 
 def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 1000,
-                    seed: int = 0, fallback: Policy | None = None) -> dict:
+                    seed: int = 0, fallback: Policy | None = None,
+                    max_episode_steps: int | None = None) -> dict:
     """Play ``n_episodes`` held-out episodes with ``policy(StateBatch) -> int64[N]``.
 
     An action of -1 means "no action": ``fallback(StateBatch)`` chooses instead (default:
-    uniform random). Returns floats: ``mean_return, rescue_rate, success_rate,
-    battery_death_rate, mean_length``, each with its ``std_*``, and ``n_episodes``.
+    uniform random). ``max_episode_steps`` caps each episode (default: the config's
+    ``max_steps``, ``agents.rollout.ROLLOUT_CAP`` without one). Returns floats:
+    ``mean_return, rescue_rate, success_rate, battery_death_rate, mean_length``, each with its
+    ``std_*``, and ``n_episodes``.
     """
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) \
             or n_episodes < 1:
@@ -78,7 +83,8 @@ def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 100
 
     # Waves of _BLOCK episodes bound the memory of planners that cache a plan per layout.
     ro = rollout(lambda: DisasterZoneEnv(**env_config.kwargs()),
-                 [eval_seed(int(seed), i) for i in range(n_episodes)], act, n_parallel=_BLOCK)
+                 [eval_seed(int(seed), i) for i in range(n_episodes)], act, n_parallel=_BLOCK,
+                 max_episode_steps=episode_cap(env_config, max_episode_steps))
     returns = ro.returns
     rescue = ro.rescued / ro.survivors
     success = ro.success.astype(float)
@@ -96,6 +102,7 @@ def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 100
 
 
 def evaluate_agent(agent, env_config: EnvConfig | None = None, n_episodes: int = 1000,
-                   seed: int = 0) -> dict:
+                   seed: int = 0, max_episode_steps: int | None = None) -> dict:
     """``evaluate_policy`` with the agent's greedy ``predict`` (on its own config by default)."""
-    return evaluate_policy(agent.predict, env_config or agent.env_config, n_episodes, seed)
+    return evaluate_policy(agent.predict, env_config or agent.env_config, n_episodes, seed,
+                           max_episode_steps=max_episode_steps)

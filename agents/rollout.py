@@ -5,6 +5,11 @@ experience, VIPER); ``run_episodes`` plays one after another with a per-observat
 overhead then counts once per step, not once per state. The layouts come from
 ``env.reset(seed=...)`` of real environments, so they are exactly the layouts every other part
 of the harness sees for those seeds.
+
+An environment without a step limit (``EnvConfig(max_steps=None)``) lets a policy that camps on
+a charger play forever, so both players keep their own cap: ``max_episode_steps``, by default
+the environment's ``max_steps``, and ``ROLLOUT_CAP`` steps when it has none. An episode cut by
+the cap ends as truncated (not terminated).
 """
 
 from __future__ import annotations
@@ -22,11 +27,36 @@ from dzenv.config import EnvConfig
 
 Policy = Callable[[StateBatch], np.ndarray]
 
+# Steps after which an episode of an environment without a step limit is cut off. The thesis's
+# episodes (no limit, 4x4, battery 20) end within about 36 steps on average during training;
+# a greedy policy that camps on a charger would never end.
+ROLLOUT_CAP = 1_000
+
+
+def episode_cap(env_or_config, max_episode_steps: int | None = None) -> int:
+    """The number of steps after which the players stop an episode: ``max_episode_steps`` if
+    given, else the environment's ``max_steps``, else ``ROLLOUT_CAP`` (no step limit)."""
+    if max_episode_steps is not None:
+        if isinstance(max_episode_steps, bool) or \
+                not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be a positive integer or None, "
+                             f"got {max_episode_steps!r}")
+        return int(max_episode_steps)
+    cfg = env_or_config if isinstance(env_or_config, EnvConfig) else \
+        getattr(getattr(env_or_config, "unwrapped", env_or_config), "config", None)
+    if isinstance(cfg, EnvConfig) and cfg.max_steps is not None:
+        return int(cfg.max_steps)
+    # Not one of ours (its own limit, if any, still applies) or no limit at all.
+    return ROLLOUT_CAP
+
 
 def run_episodes(env_config: EnvConfig, policy: Callable[[dict], int], n_episodes: int,
-                 seed: int, progress: bool = False, desc: str = "episodes") -> pd.DataFrame:
+                 seed: int, progress: bool = False, desc: str = "episodes",
+                 max_episode_steps: int | None = None) -> pd.DataFrame:
     """Play ``n_episodes`` with ``policy(base_observation) -> action``; episode ``i`` is reset
-    with seed ``seed + i``. Returns one row per episode with ``agents.base.CURVE_COLUMNS``."""
+    with seed ``seed + i``; each stops after ``episode_cap(env_config, max_episode_steps)``
+    steps at most. Returns one row per episode with ``agents.base.CURVE_COLUMNS``."""
+    cap = episode_cap(env_config, max_episode_steps)
     env = dzenv.make(env_config)
     rows = []
     for i in tqdm(range(n_episodes), desc=desc, disable=not progress, leave=False):
@@ -36,7 +66,7 @@ def run_episodes(env_config: EnvConfig, policy: Callable[[dict], int], n_episode
         while not done:
             obs, reward, terminated, truncated, info = env.step(policy(obs))
             total += reward
-            done = terminated or truncated
+            done = terminated or truncated or info["steps"] >= cap
         rows.append((i, total, start - info["survivors_left"], info["steps"],
                      info["battery"] <= 0))
     env.close()
@@ -77,11 +107,13 @@ class Rollout:
 
 def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy, *,
             epsilon: float = 0.0, rng: np.random.Generator | None = None,
-            n_parallel: int = 64) -> Rollout:
+            n_parallel: int = 64, max_episode_steps: int | None = None) -> Rollout:
     """Play one episode per seed with ``policy(StateBatch) -> int64[N]`` (actions 0..3), taking
-    a uniformly random action instead with probability ``epsilon`` (drawn from ``rng``)."""
+    a uniformly random action instead with probability ``epsilon`` (drawn from ``rng``).
+    Each episode stops after ``episode_cap(env, max_episode_steps)`` steps at most."""
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon must lie in [0, 1], got {epsilon!r}")
+    episode_cap(None, max_episode_steps)  # check it before any environment is made
     rng = rng if rng is not None else np.random.default_rng(0)
     seeds = [int(s) for s in seeds]
     n_eps = len(seeds)
@@ -91,6 +123,7 @@ def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy
     obs_before, obs_after, acts, rews, terms, eps = [], [], [], [], [], []
     steps_before = []
     envs = [make_env() for _ in range(min(n_parallel, n_eps))]
+    cap = episode_cap(envs[0], max_episode_steps) if envs else ROLLOUT_CAP
     try:
         for wave in range(0, n_eps, len(envs) or 1):
             ids = list(range(wave, min(wave + len(envs), n_eps)))
@@ -123,7 +156,7 @@ def rollout(make_env: Callable[[], object], seeds: Sequence[int], policy: Policy
                     rescued[i] += int(info["rescued"])
                     obs[i] = nxt
                     taken[i] = info["steps"]
-                    if not (terminated or truncated):
+                    if not (terminated or truncated or taken[i] >= cap):
                         still.append((env, i))
                 running = still
     finally:

@@ -14,7 +14,7 @@ import pandas as pd
 import dzenv
 from agents.base import Agent
 from agents.evaluate import EVAL_SEED_BASE
-from agents.rollout import Policy, Rollout, rollout  # noqa: F401  (rollout: re-exported)
+from agents.rollout import Policy, Rollout, episode_cap, rollout  # noqa: F401  (re-exported)
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from extractors.base import Experience, Transitions
@@ -49,7 +49,8 @@ def _greedy(agent: Agent, states: StateBatch, q_values: np.ndarray) -> np.ndarra
 
 def collect_experience(agent: Agent, env_config: EnvConfig, *, n_episodes: int = 200,
                        seed: int = 0, epsilon: float = 0.1,
-                       max_states: int | None = None) -> Experience:
+                       max_states: int | None = None,
+                       max_episode_steps: int | None = None) -> Experience:
     """Roll ``agent`` out epsilon-greedily on training layouts and package what it knows.
 
     ``states``: the agent's ``visited_states()`` when it has them (a Q-table's keys, in table
@@ -57,12 +58,15 @@ def collect_experience(agent: Agent, env_config: EnvConfig, *, n_episodes: int =
     the table lacks; otherwise the distinct rolled-out states. ``transitions`` index into them.
     ``max_states`` keeps the rolled-out states the transitions need (truncating the transitions
     if even those are too many) and fills up with a seeded sample of the table.
+    ``max_episode_steps`` caps each rollout episode (default: the config's ``max_steps``,
+    ``agents.rollout.ROLLOUT_CAP`` without one).
     """
     if max_states is not None and max_states < 1:
         raise ValueError(f"max_states must be a positive integer or None, got {max_states!r}")
     rng = np.random.default_rng([int(seed), 0x5EED])
     ro = rollout(lambda: dzenv.make(env_config), training_seeds(seed, n_episodes), agent.predict,
-                 epsilon=epsilon, rng=rng)
+                 epsilon=epsilon, rng=rng,
+                 max_episode_steps=episode_cap(env_config, max_episode_steps))
     both = StateBatch.concat([ro.states, ro.next_states])
     _, first, inverse = np.unique(_rows(both), axis=0, return_index=True, return_inverse=True)
     # Number distinct states in order of first visit: reproducible and readable.
@@ -110,7 +114,9 @@ def collect_experience(agent: Agent, env_config: EnvConfig, *, n_episodes: int =
         make_env=lambda: dzenv.make(env_config), transitions=transitions, seed=int(seed),
         extra={"agent": getattr(agent, "name", type(agent).__name__),
                "n_table_states": int(min(n_table, len(states))), "n_episodes": int(n_episodes),
-               "epsilon": float(epsilon), "rollout_mean_return": float(ro.returns.mean())
+               "epsilon": float(epsilon),
+               "max_episode_steps": episode_cap(env_config, max_episode_steps),
+               "rollout_mean_return": float(ro.returns.mean())
                if len(ro.returns) else float("nan")},
     )
 

@@ -1,9 +1,14 @@
 """Sun-style rule extraction as the thesis (chapter 5): cluster the Q-vectors, one rule each.
 
 Normalise the Q-vectors, k-means (k = 20, n_init = 10, fixed random_state), and for every
-cluster a rule ``IF the state is one of the cluster's states THEN argmax(centroid)``. Past
-``minibatch_threshold`` points the clustering runs as ``MiniBatchKMeans`` on float32, which keeps
-the whole thesis-preset Q-table within seconds (``benchmarks/kmeans_speed.py``).
+cluster a rule ``IF the state is one of the cluster's states THEN argmax(centroid)``.
+
+Two ways to cluster a large table. By default, past ``minibatch_threshold`` points, the centres
+are fitted by ``MiniBatchKMeans`` (float32) on a seeded sample of ``fit_sample`` points and every
+point then goes to its nearest centre, which keeps the thesis-preset Q-table within seconds
+(``benchmarks/kmeans_speed.py``): this is *not* the thesis's k-means. ``full=True`` is the
+listing: scikit-learn's ``KMeans`` (float64, Lloyd) on every point, however many, minutes on the
+thesis-preset table. The two differ most where a few outlying Q-vectors dominate the scale.
 
 ``generalise=True`` describes each cluster by feature predicates instead (see docs/rules.md), so
 that its rules fire on states never seen in training.
@@ -18,7 +23,7 @@ from sklearn.cluster import KMeans, MiniBatchKMeans
 from sklearn.exceptions import ConvergenceWarning
 
 from dzenv.features import FEATURES
-from extractors.base import Experience, Extractor
+from extractors.base import Experience, Extractor, check_choice, check_int, check_number
 from extractors.ruleset import Predicate, Rule, RuleSet
 
 NORMALISATIONS = ("minmax", "max", "state", "none")
@@ -72,14 +77,27 @@ class KMeansExtractor(Extractor):
     rules may then list the same grid + position; the first listed rule wins);
     ``minibatch_threshold`` (points above which MiniBatchKMeans on float32 is used, fitted
     on a seeded sample of ``fit_sample`` points, then every point labelled), ``batch_size``;
+    ``full`` (False; True: ``KMeans`` on every point whatever their number, as the listing);
     ``generalise`` (predicate rules) with ``min_share``.
     """
 
     name = "kmeans"
     defaults = {"n_clusters": 20, "n_init": 10, "random_state": 0, "normalise": "minmax",
                 "duplicates": "mean", "minibatch_threshold": 200_000, "fit_sample": 200_000,
-                "batch_size": 8192,
+                "batch_size": 8192, "full": False,
                 "generalise": False, "min_share": 0.9}
+
+    def _check_params(self) -> None:
+        check_int("n_clusters", self.n_clusters, 1)
+        check_int("n_init", self.n_init, 1)
+        check_int("random_state", self.random_state, 0, none_ok=True)
+        check_choice("normalise", self.normalise, NORMALISATIONS)
+        check_choice("duplicates", self.duplicates, DUPLICATES)
+        for name in ("minibatch_threshold", "fit_sample", "batch_size"):
+            check_int(name, getattr(self, name), 1)
+        check_choice("generalise", self.generalise, (True, False))
+        check_choice("full", getattr(self, "full", False), (True, False))
+        check_number("min_share", self.min_share, 0.0, 1.0, open_low=True)
 
     def fit(self, experience: Experience) -> KMeansExtractor:
         if self.duplicates not in DUPLICATES:
@@ -140,7 +158,7 @@ class KMeansExtractor(Extractor):
             # Fewer distinct Q-vectors than clusters is legitimate (a small table); the empty
             # clusters simply yield no rule.
             warnings.simplefilter("ignore", ConvergenceWarning)
-            if len(x) > int(self.minibatch_threshold):
+            if not self.full and len(x) > int(self.minibatch_threshold):
                 # scikit-learn 1.9's MiniBatchKMeans draws every batch with
                 # ``RandomState.choice(n, p=weights)``, O(n) per step: on millions of points
                 # that sampling alone takes longer than the budget. The centres are fitted on a

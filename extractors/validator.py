@@ -22,6 +22,7 @@ from numba import njit
 
 import dzenv
 from agents.evaluate import eval_seed, evaluate_agent, evaluate_policy
+from agents.rollout import episode_cap
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.keys import unpack_key
@@ -40,6 +41,14 @@ RECORD_KEYS = (
     "rules_mean_return", "rules_rescue_rate", "rules_success_rate", "rules_fallback_pct",
     "agent_mean_return", "agent_rescue_rate", "agent_success_rate",
     "n_rules", "n_conditions", "text_lines", "extraction_seconds",
+    # The thesis's triple in both check orders, whatever ``order`` the headline keys use: the
+    # listing checks "state changed" first (a border bump while standing on an obstacle is
+    # static there, an obstacle violation obstacle-first).
+    "valid_pct_thesis_order", "obstacle_pct_thesis_order", "static_pct_thesis_order",
+    "valid_pct_obstacle_first", "obstacle_pct_obstacle_first", "static_pct_obstacle_first",
+    # The share of validity pairs held by the largest rule, and its action (0..3): one rule
+    # holding nearly every state is what the thesis's collapse looks like.
+    "largest_rule_share", "largest_rule_action",
 )
 
 
@@ -140,6 +149,19 @@ def validity(ruleset: RuleSet, env_config: EnvConfig, states: StateBatch | None 
                        states=states, order=order)
 
 
+def largest_rule(ruleset: RuleSet, states: StateBatch | None = None) -> dict:
+    """``largest_rule_share``: the share of the validity pairs (see ``validity_pairs``) that
+    belong to the rule with most of them; ``largest_rule_action``: its action (NaN without
+    pairs)."""
+    _, _, owners = validity_pairs(ruleset, states)
+    if not len(owners):
+        return {"largest_rule_share": math.nan, "largest_rule_action": math.nan}
+    counts = np.bincount(owners, minlength=len(ruleset))
+    top = int(np.argmax(counts))
+    return {"largest_rule_share": float(counts[top] / counts.sum()),
+            "largest_rule_action": float(ruleset.rules[top].action)}
+
+
 def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.ndarray) -> dict:
     """``fidelity``: agreement with the agent where a rule fires; ``fidelity_all``: the same
     counting states without a rule as disagreement; ``coverage``: share where a rule fires."""
@@ -160,12 +182,13 @@ def heldout_seeds(seed: int, n: int) -> list[int]:
 
 
 def heldout_states(agent, env_config: EnvConfig, n_episodes: int = 50, seed: int = 0,
-                   epsilon: float = 0.1) -> StateBatch:
+                   epsilon: float = 0.1, max_episode_steps: int | None = None) -> StateBatch:
     """States the agent visits on fresh layouts (never used in fitting), greedy with
     ``epsilon`` exploration for variety; as visited (revisits count), so that fidelity weighs
-    states as the agent's own play does."""
+    states as the agent's own play does. Episodes stop at ``agents.rollout.episode_cap``."""
     ro = rollout(lambda: dzenv.make(env_config), heldout_seeds(seed, n_episodes), agent.predict,
-                 epsilon=epsilon, rng=np.random.default_rng([int(seed), 0xE7A1]))
+                 epsilon=epsilon, rng=np.random.default_rng([int(seed), 0xE7A1]),
+                 max_episode_steps=episode_cap(env_config, max_episode_steps))
     return ro.states
 
 
@@ -175,12 +198,16 @@ class RuleValidator:
     ``fallback``: what the rule policy does where no rule fires: "random" (default: a uniform
     random action, so the record measures the rules themselves; coverage and
     ``rules_fallback_pct`` say how often that happened) or "agent" (the agent's own action:
-    the rules as a patch on the agent).
+    the rules as a patch on the agent). ``order`` is the check order of the headline
+    ``valid_pct, obstacle_pct, static_pct``; both orders are recorded besides. Episodes stop
+    after ``max_episode_steps`` (default: the config's ``max_steps``,
+    ``agents.rollout.ROLLOUT_CAP`` without one).
     """
 
     def __init__(self, env_config: EnvConfig, n_heldout_episodes: int = 50,
                  n_policy_episodes: int = 200, seed: int = 0, fallback: str = "random",
-                 heldout_epsilon: float = 0.1, order: str = "obstacle-first"):
+                 heldout_epsilon: float = 0.1, order: str = "obstacle-first",
+                 max_episode_steps: int | None = None):
         if fallback not in FALLBACKS:
             raise ValueError(f"fallback must be one of {', '.join(FALLBACKS)}; got {fallback!r}")
         if order not in ORDERS:
@@ -192,6 +219,7 @@ class RuleValidator:
         self.fallback = fallback
         self.heldout_epsilon = float(heldout_epsilon)
         self.order = order
+        self.max_episode_steps = episode_cap(env_config, max_episode_steps)
         self._cache: dict[int, tuple[object, StateBatch, np.ndarray, dict | None]] = {}
 
     def _agent_data(self, agent, need_eval: bool):
@@ -199,11 +227,11 @@ class RuleValidator:
         hit = self._cache.get(id(agent))
         if hit is None or hit[0] is not agent:
             states = heldout_states(agent, self.env_config, self.n_heldout_episodes, self.seed,
-                                    self.heldout_epsilon)
+                                    self.heldout_epsilon, self.max_episode_steps)
             hit = (agent, states, np.asarray(agent.predict(states), dtype=np.int64), None)
         if need_eval and hit[3] is None:
             hit = hit[:3] + (evaluate_agent(agent, self.env_config, self.n_policy_episodes,
-                                            self.seed),)
+                                            self.seed, self.max_episode_steps),)
         self._cache[id(agent)] = hit
         return hit[1], hit[2], hit[3]
 
@@ -225,7 +253,7 @@ class RuleValidator:
         fallback = agent.predict if self.fallback == "agent" else None
         res = evaluate_policy(policy, self.env_config,
                               n_episodes=n_episodes or self.n_policy_episodes, seed=self.seed,
-                              fallback=fallback)
+                              fallback=fallback, max_episode_steps=self.max_episode_steps)
         res = dict(res)
         res["fallback_pct"] = 100.0 * counts[0] / counts[1] if counts[1] else math.nan
         return res
@@ -235,11 +263,16 @@ class RuleValidator:
         """One flat record (``RECORD_KEYS``, str -> float/int). ``policy=False`` skips the
         episode evaluations (their keys are then NaN), for quick looks."""
         states, agent_actions, agent_eval = self._agent_data(agent, need_eval=policy)
-        v = validity(ruleset, self.env_config, states=states, order=self.order)
+        both = {o: validity(ruleset, self.env_config, states=states, order=o) for o in ORDERS}
+        v = both[self.order]
         fc = fidelity_coverage(ruleset, states, agent_actions)
         rec = {"valid_pct": v["valid_pct"], "obstacle_pct": v["obstacle_pct"],
                "static_pct": v["static_pct"], "validity_pairs": v["n_pairs"],
                **fc, "heldout_states": len(states)}
+        for order, suffix in (("thesis", "thesis_order"), ("obstacle-first", "obstacle_first")):
+            for name in ("valid_pct", "obstacle_pct", "static_pct"):
+                rec[f"{name}_{suffix}"] = both[order][name]
+        rec.update(largest_rule(ruleset, states))
         if experience is not None and len(experience.states):
             tr = fidelity_coverage(ruleset, experience.states, experience.actions)
             rec["train_fidelity"], rec["train_coverage"] = tr["fidelity"], tr["coverage"]

@@ -84,6 +84,19 @@ def test_minibatch_path_finds_the_same_clusters():
         sorted((r.action, tuple(r.states)) for r in full.rules)
 
 
+def test_full_option_clusters_every_point_with_kmeans():
+    exp = experience()
+    default = KMeansExtractor(n_clusters=2).fit(exp).rules_
+    # Above the threshold the default samples and uses MiniBatchKMeans; full=True does not.
+    full = KMeansExtractor(n_clusters=2, minibatch_threshold=3, fit_sample=4, full=True)
+    rules = full.fit(exp).rules_
+    assert rules.meta["algorithm"] == "KMeans" and rules.meta["params"]["full"] is True
+    assert [(r.action, r.states.tolist(), r.stats) for r in rules.rules] == \
+        [(r.action, r.states.tolist(), r.stats) for r in default.rules]
+    with pytest.raises(ValueError, match="full must be one of true, false"):
+        KMeansExtractor(full="yes").fit(exp)
+
+
 def test_more_clusters_than_points_and_determinism():
     exp = experience()
     a = KMeansExtractor().fit(exp).rules_  # k = 20 > 6 points

@@ -221,6 +221,32 @@ def test_score_gives_one_flat_record():
     assert math.isnan(quick["rules_mean_return"]) and quick["coverage"] == 0.0
 
 
+def test_record_carries_both_orders_and_the_largest_rule():
+    cfg = EnvConfig(size=3, n_obstacles=1, n_survivors=1, n_chargers=1, rules="thesis")
+    # The agent stands on an obstacle and bumps the top border: obstacle-first calls it an
+    # obstacle violation, the listing's order static. The second state moves: valid.
+    on_obstacle = np.array([[1, 0, 0], [0, 2, 0], [0, 0, 3]], dtype=np.int8)
+    keys = [pack_key(on_obstacle, 0, 0, 0, 1), pack_key(parse_map(S3)[0], 1, 0, 0, 1)]
+    big = Rule(0, states=np.array(sorted(keys)), support=2, confidence=1.0)
+    small = Rule(3, states=np.array([pack_key(parse_map(S2)[0], 0, 1, 0, 1)]), support=1,
+                 confidence=1.0)
+    rules = RuleSet([big, small], 3, 3, 20)
+    val = RuleValidator(cfg, n_heldout_episodes=2, order="thesis")
+    rec = val.score(rules, FeatureAgent(cfg), policy=False)
+    assert tuple(rec) == RECORD_KEYS
+    thirds = (100 * 2 / 3, 0.0, 100 / 3)
+    assert (rec["valid_pct"], rec["obstacle_pct"], rec["static_pct"]) == pytest.approx(thirds)
+    assert (rec["valid_pct_thesis_order"], rec["obstacle_pct_thesis_order"],
+            rec["static_pct_thesis_order"]) == pytest.approx(thirds)
+    assert (rec["valid_pct_obstacle_first"], rec["obstacle_pct_obstacle_first"],
+            rec["static_pct_obstacle_first"]) == pytest.approx((100 * 2 / 3, 100 / 3, 0.0))
+    assert rec["largest_rule_share"] == pytest.approx(2 / 3)
+    assert rec["largest_rule_action"] == 0.0
+    default = RuleValidator(cfg, n_heldout_episodes=2).score(rules, FeatureAgent(cfg),
+                                                              policy=False)
+    assert default["obstacle_pct"] == default["obstacle_pct_obstacle_first"]
+
+
 def test_validator_rejects_bad_options():
     with pytest.raises(ValueError, match="fallback must be one of random, agent"):
         RuleValidator(EnvConfig(), fallback="oracle")
