@@ -23,8 +23,10 @@ THESIS = {
     "rule_lines": 30_000_000,
 }
 ID_COLUMNS = ["preset", "agent", "extractor", "seed"]
-HEADLINE = ["valid_pct", "obstacle_pct", "static_pct", "fidelity", "coverage",
-            "rules_rescue_rate", "agent_rescue_rate", "rules_mean_return", "agent_mean_return",
+HEADLINE = ["valid_pct", "obstacle_pct", "static_pct", "fidelity", "fidelity_weighted",
+            "coverage", "rules_rescue_rate", "rules_default_pct", "rules_fallback_rescue_rate",
+            "agent_rescue_rate", "agent_explore_rescue_rate", "rules_mean_return",
+            "agent_mean_return",
             "n_rules", "n_conditions", "text_lines", "training_seconds", "warmup_seconds",
             "extraction_seconds"]
 _NOT_METRICS = set(ID_COLUMNS) | {"status", "error", "stage"}
@@ -38,14 +40,27 @@ GLOSSARY = {
     "obstacle_pct": ("(rule, state) pairs whose action walks into an obstacle", "%", "lower"),
     "static_pct": ("(rule, state) pairs whose action leaves grid and position unchanged "
                    "(a border bump)", "%", "lower"),
-    "fidelity": ("agreement of the rule's action with the agent's greedy action, on held-out "
-                 "states where a rule fires", "fraction 0-1", "higher"),
-    "coverage": ("share of held-out states where some rule fires", "fraction 0-1", "higher"),
-    "rules_rescue_rate": ("survivors rescued by the rules played as a policy (random action "
-                          "where no rule fires), on held-out layouts", "fraction 0-1",
-                          "higher"),
-    "agent_rescue_rate": ("survivors rescued by the agent itself on the same held-out layouts",
-                          "fraction 0-1", "higher"),
+    "fidelity": ("agreement of the rules' decision with the agent's greedy action, on "
+                 "held-out states where the rule set decides (default rule included)",
+                 "fraction 0-1", "higher"),
+    "fidelity_weighted": ("fidelity with each state weighted by the agent's gap between its "
+                          "best and worst action value (VIPER's l(s); PPO: the log-probability "
+                          "gap), so near-ties count little", "fraction 0-1", "higher"),
+    "coverage": ("share of held-out states where a rule other than the default fires",
+                 "fraction 0-1", "higher"),
+    "rules_rescue_rate": ("survivors rescued by the rules alone played as a policy (the "
+                          "default rule decides where no other rule fires), on held-out "
+                          "layouts", "fraction 0-1", "higher"),
+    "rules_default_pct": ("decisions of the rule policy made by the default rule", "%",
+                          "lower"),
+    "rules_fallback_rescue_rate": ("survivors rescued by the rules without their default, a "
+                                   "uniform random action where none fires (random play "
+                                   "alone rescues about half)", "fraction 0-1", "higher"),
+    "agent_rescue_rate": ("survivors rescued by the agent itself, greedy, on the same "
+                          "held-out layouts", "fraction 0-1", "higher"),
+    "agent_explore_rescue_rate": ("the agent's exploring policy on the same layouts: "
+                                  "epsilon-greedy 0.05, or PPO's sampled actions",
+                                  "fraction 0-1", "higher"),
     "rules_mean_return": ("mean episode return of the rules played as a policy",
                           "reward points", "higher"),
     "agent_mean_return": ("mean episode return of the agent on the same layouts",

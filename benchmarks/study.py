@@ -438,7 +438,7 @@ def _run_cell(spec, name, ext, root, agent, experience, agent_eval, validator, t
 
     (tmp / "rules.json").write_text(formats.to_json(ruleset))
     (tmp / "rules_readable.txt").write_text(formats.to_readable(ruleset))
-    if len(ruleset) and all(rule.is_exact for rule in ruleset.rules):
+    if ruleset.exact_body:  # the thesis text lists exact states; a default rule is left out
         formats.write_thesis_text(ruleset, tmp / "rules.txt")
     shutil.copyfile(agent_folder / "curve.csv", tmp / "curve.csv")
     metrics = {"status": "ok", **spec_ids(spec, name), **record,

@@ -24,7 +24,7 @@ from sklearn.exceptions import ConvergenceWarning
 
 from dzenv.features import FEATURES
 from extractors.base import Experience, Extractor, check_choice, check_int, check_number
-from extractors.ruleset import Predicate, Rule, RuleSet
+from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 
 NORMALISATIONS = ("minmax", "max", "state", "none")
 DUPLICATES = ("mean", "none")
@@ -78,14 +78,18 @@ class KMeansExtractor(Extractor):
     ``minibatch_threshold`` (points above which MiniBatchKMeans on float32 is used, fitted
     on a seeded sample of ``fit_sample`` points, then every point labelled), ``batch_size``;
     ``full`` (False; True: ``KMeans`` on every point whatever their number, as the listing);
-    ``generalise`` (predicate rules) with ``min_share``.
+    ``generalise`` (predicate rules) with ``min_share``; ``max_rules`` (None; the one size
+    knob every built-in extractor shares: at most that many rules, the default rule included,
+    i.e. ``n_clusters = max_rules - 1`` when set); ``default_rule`` (True: end with a default
+    rule fitted on the experience states no cluster rule covers, so the rules decide
+    everywhere; False keeps the thesis's bare cluster rules, as the thesis-listing preset does).
     """
 
     name = "kmeans"
     defaults = {"n_clusters": 20, "n_init": 10, "random_state": 0, "normalise": "minmax",
                 "duplicates": "mean", "minibatch_threshold": 200_000, "fit_sample": 200_000,
                 "batch_size": 8192, "full": False,
-                "generalise": False, "min_share": 0.9}
+                "generalise": False, "min_share": 0.9, "max_rules": None, "default_rule": True}
 
     def _check_params(self) -> None:
         check_int("n_clusters", self.n_clusters, 1)
@@ -98,6 +102,14 @@ class KMeansExtractor(Extractor):
         check_choice("generalise", self.generalise, (True, False))
         check_choice("full", getattr(self, "full", False), (True, False))
         check_number("min_share", self.min_share, 0.0, 1.0, open_low=True)
+        check_int("max_rules", self.max_rules, 2 if self.default_rule else 1, none_ok=True)
+        check_choice("default_rule", self.default_rule, (True, False))
+
+    def _k(self) -> int:
+        """The clusters asked for: ``n_clusters``, or what ``max_rules`` leaves room for."""
+        if self.max_rules is None:
+            return int(self.n_clusters)
+        return int(self.max_rules) - (1 if self.default_rule else 0)
 
     def fit(self, experience: Experience) -> KMeansExtractor:
         if self.duplicates not in DUPLICATES:
@@ -105,8 +117,8 @@ class KMeansExtractor(Extractor):
                              f"got {self.duplicates!r}")
         if not 0.0 < float(self.min_share) <= 1.0:
             raise ValueError(f"min_share must lie in (0, 1], got {self.min_share!r}")
-        if int(self.n_clusters) < 1:
-            raise ValueError(f"n_clusters must be at least 1, got {self.n_clusters!r}")
+        if self._k() < 1:
+            raise ValueError(f"n_clusters must be at least 1, got {self._k()!r}")
         q_rows = np.asarray(experience.q_values, dtype=np.float64)
         keys_rows = experience.keys
         if len(q_rows) == 0:
@@ -150,10 +162,12 @@ class KMeansExtractor(Extractor):
         self.rules_ = RuleSet(rules, cfg.n_rows, cfg.n_cols, cfg.max_battery, meta={
             "extractor": self.name, "params": self.get_params(), "algorithm": algorithm,
             "inertia": float(inertia), "n_points": int(len(x))})
+        if self.default_rule:
+            self.rules_ = with_default(self.rules_, experience.states, experience.actions)
         return self
 
     def _cluster(self, x: np.ndarray):
-        k = min(int(self.n_clusters), len(x))
+        k = min(self._k(), len(x))
         with warnings.catch_warnings():
             # Fewer distinct Q-vectors than clusters is legitimate (a small table); the empty
             # clusters simply yield no rule.

@@ -49,7 +49,18 @@ RECORD_KEYS = (
     # The share of validity pairs held by the largest rule, and its action (0..3): one rule
     # holding nearly every state is what the thesis's collapse looks like.
     "largest_rule_share", "largest_rule_action",
+    # Fidelity weighted by the agent's stake in each state (VIPER's l(s)); the rule policy's
+    # steps decided by the default rule; the rule body with a random action where it is silent
+    # (the pre-default figure); the agent's exploring policy (epsilon 0.05 or PPO's sampling).
+    "fidelity_weighted", "rules_default_pct", "rules_fallback_rescue_rate",
+    "agent_explore_rescue_rate",
 )
+# The keys that need episodes played (NaN with ``score(..., policy=False)``).
+POLICY_KEYS = ("rules_mean_return", "rules_rescue_rate", "rules_success_rate",
+               "rules_fallback_pct", "agent_mean_return", "agent_rescue_rate",
+               "agent_success_rate", "rules_default_pct", "rules_fallback_rescue_rate",
+               "agent_explore_rescue_rate")
+EXPLORE_EPSILON = 0.05
 
 
 @njit(cache=True)
@@ -162,18 +173,37 @@ def largest_rule(ruleset: RuleSet, states: StateBatch | None = None) -> dict:
             "largest_rule_action": float(ruleset.rules[top].action)}
 
 
-def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.ndarray) -> dict:
-    """``fidelity``: agreement with the agent where a rule fires; ``fidelity_all``: the same
-    counting states without a rule as disagreement; ``coverage``: share where a rule fires."""
+def importance(action_values: np.ndarray) -> np.ndarray:
+    """VIPER's l(s) for a greedy teacher: its best minus its worst action value. For PPO, whose
+    action values are logits, this is the gap in log-probability (softmax shifts every logit
+    by the same constant). States where every action is worth the same weigh nothing."""
+    q = np.asarray(action_values, dtype=np.float64).reshape(-1, 4)
+    return q.max(axis=1) - q.min(axis=1) if len(q) else np.empty(0)
+
+
+def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.ndarray,
+                      weights: np.ndarray | None = None) -> dict:
+    """``fidelity``: agreement with the agent where the rule set decides (its default rule
+    included); ``fidelity_weighted``: the same, each state weighted by ``weights`` (the agent's
+    ``importance``; NaN without weights); ``fidelity_all``: agreement counting states where no
+    rule decides as disagreement; ``coverage``: share of states where a rule other than the
+    default fires (so 1 - coverage is what the default decides)."""
     pred = ruleset.predict(states)
     fires = pred != NO_RULE
     agree = pred == np.asarray(agent_actions)
     n = len(states)
-    return {
+    body = fires & ~ruleset.decided_by_default(states)
+    out = {
         "fidelity": float(agree[fires].mean()) if fires.any() else math.nan,
         "fidelity_all": float(agree.mean()) if n else math.nan,
-        "coverage": float(fires.mean()) if n else math.nan,
+        "coverage": float(body.mean()) if n else math.nan,
+        "fidelity_weighted": math.nan,
     }
+    if weights is not None and fires.any():
+        w = np.asarray(weights, dtype=np.float64)[fires]
+        if w.sum() > 0:
+            out["fidelity_weighted"] = float((w * agree[fires]).sum() / w.sum())
+    return out
 
 
 def heldout_seeds(seed: int, n: int) -> list[int]:
@@ -220,35 +250,59 @@ class RuleValidator:
         self.heldout_epsilon = float(heldout_epsilon)
         self.order = order
         self.max_episode_steps = episode_cap(env_config, max_episode_steps)
-        self._cache: dict[int, tuple[object, StateBatch, np.ndarray, dict | None]] = {}
+        self._cache: dict[int, tuple] = {}
 
     def _agent_data(self, agent, need_eval: bool):
-        """Held-out states, the agent's actions there and its own evaluation, once per agent."""
+        """Held-out states, the agent's actions and importance weights there, and its own
+        evaluation (greedy, plus its exploring policy), once per agent."""
         hit = self._cache.get(id(agent))
         if hit is None or hit[0] is not agent:
             states = heldout_states(agent, self.env_config, self.n_heldout_episodes, self.seed,
                                     self.heldout_epsilon, self.max_episode_steps)
-            hit = (agent, states, np.asarray(agent.predict(states), dtype=np.int64), None)
-        if need_eval and hit[3] is None:
-            hit = hit[:3] + (evaluate_agent(agent, self.env_config, self.n_policy_episodes,
-                                            self.seed, self.max_episode_steps),)
+            weights = importance(agent.action_values(states)) if len(states) else np.empty(0)
+            hit = (agent, states, np.asarray(agent.predict(states), dtype=np.int64), weights,
+                   None)
+        if need_eval and hit[4] is None:
+            ev = evaluate_agent(agent, self.env_config, self.n_policy_episodes, self.seed,
+                                self.max_episode_steps)
+            ev["explore_rescue_rate"] = self._explore_rescue(agent)
+            hit = hit[:4] + (ev,)
         self._cache[id(agent)] = hit
-        return hit[1], hit[2], hit[3]
+        return hit[1], hit[2], hit[3], hit[4]
+
+    def _explore_rescue(self, agent) -> float:
+        """The agent's exploring policy (``sample_actions``: epsilon-greedy 0.05, or PPO's own
+        sampling) on the same held-out episodes, seeded by the evaluation seed."""
+        sample = getattr(agent, "sample_actions", None)
+        if sample is None:
+            return math.nan
+        rng = np.random.default_rng([self.seed, 0x5A3])
+        res = evaluate_policy(lambda states: sample(states, rng), self.env_config,
+                              n_episodes=self.n_policy_episodes, seed=self.seed,
+                              max_episode_steps=self.max_episode_steps)
+        return float(res["rescue_rate"])
 
     def agent_evaluation(self, agent) -> dict:
         """``evaluate_agent`` on the same held-out episodes as the rule policy (cached), so the
-        rules and the agent they explain are compared episode for episode."""
-        return dict(self._agent_data(agent, need_eval=True)[2])
+        rules and the agent they explain are compared episode for episode. Besides
+        ``evaluate_agent``'s greedy figures, ``explore_rescue_rate``: its exploring policy."""
+        return dict(self._agent_data(agent, need_eval=True)[3])
 
     def rule_policy(self, ruleset: RuleSet, agent, n_episodes: int | None = None) -> dict:
-        """``evaluate_policy`` of the rules, plus the share of decisions no rule made."""
-        counts = [0, 0]
+        """``evaluate_policy`` of the rules alone, plus the share of decisions no rule made
+        (``fallback_pct``: played by the fallback, none when the set ends in a default rule)
+        and the share the default rule made (``default_pct``)."""
+        counts = [0, 0, 0]
+        default = len(ruleset) - 1 if ruleset.default is not None else None
 
         def policy(states: StateBatch) -> np.ndarray:
-            actions = ruleset.predict(states)
-            counts[0] += int((actions == NO_RULE).sum())
-            counts[1] += len(actions)
-            return actions
+            which = ruleset.which_rule(states)
+            counts[0] += int((which == NO_RULE).sum())
+            counts[1] += len(which)
+            if default is not None:
+                counts[2] += int((which == default).sum())
+            actions = np.array([r.action for r in ruleset.rules] + [NO_RULE], dtype=np.int64)
+            return actions[which]
 
         fallback = agent.predict if self.fallback == "agent" else None
         res = evaluate_policy(policy, self.env_config,
@@ -256,16 +310,27 @@ class RuleValidator:
                               fallback=fallback, max_episode_steps=self.max_episode_steps)
         res = dict(res)
         res["fallback_pct"] = 100.0 * counts[0] / counts[1] if counts[1] else math.nan
+        res["default_pct"] = 100.0 * counts[2] / counts[1] if counts[1] else math.nan
         return res
+
+    def body_policy(self, ruleset: RuleSet, n_episodes: int | None = None) -> dict:
+        """The rules without their default, a uniform random action where none fires: the
+        figure a rule set earned before it had to decide everywhere (random play alone rescues
+        about half the survivors on the thesis layouts, so it flatters rules that rarely
+        fire; reported beside the rules alone, never instead)."""
+        body = RuleSet(ruleset.body, ruleset.n_rows, ruleset.n_cols, ruleset.max_battery)
+        return evaluate_policy(body.predict, self.env_config,
+                               n_episodes=n_episodes or self.n_policy_episodes, seed=self.seed,
+                               max_episode_steps=self.max_episode_steps)
 
     def score(self, ruleset: RuleSet, agent, experience=None,
               extraction_seconds: float | None = None, *, policy: bool = True) -> dict:
         """One flat record (``RECORD_KEYS``, str -> float/int). ``policy=False`` skips the
         episode evaluations (their keys are then NaN), for quick looks."""
-        states, agent_actions, agent_eval = self._agent_data(agent, need_eval=policy)
+        states, agent_actions, weights, agent_eval = self._agent_data(agent, need_eval=policy)
         both = {o: validity(ruleset, self.env_config, states=states, order=o) for o in ORDERS}
         v = both[self.order]
-        fc = fidelity_coverage(ruleset, states, agent_actions)
+        fc = fidelity_coverage(ruleset, states, agent_actions, weights)
         rec = {"valid_pct": v["valid_pct"], "obstacle_pct": v["obstacle_pct"],
                "static_pct": v["static_pct"], "validity_pairs": v["n_pairs"],
                **fc, "heldout_states": len(states)}
@@ -275,6 +340,7 @@ class RuleValidator:
         rec.update(largest_rule(ruleset, states))
         if experience is not None and len(experience.states):
             tr = fidelity_coverage(ruleset, experience.states, experience.actions)
+            tr.pop("fidelity_weighted")
             rec["train_fidelity"], rec["train_coverage"] = tr["fidelity"], tr["coverage"]
         else:
             rec["train_fidelity"] = rec["train_coverage"] = math.nan
@@ -284,11 +350,16 @@ class RuleValidator:
             rec.update(rules_mean_return=rp["mean_return"], rules_rescue_rate=rp["rescue_rate"],
                        rules_success_rate=rp["success_rate"],
                        rules_fallback_pct=rp["fallback_pct"],
+                       rules_default_pct=rp["default_pct"],
+                       rules_fallback_rescue_rate=(
+                           self.body_policy(ruleset)["rescue_rate"]
+                           if ruleset.default is not None else rp["rescue_rate"]),
                        agent_mean_return=agent_eval["mean_return"],
                        agent_rescue_rate=agent_eval["rescue_rate"],
-                       agent_success_rate=agent_eval["success_rate"])
+                       agent_success_rate=agent_eval["success_rate"],
+                       agent_explore_rescue_rate=agent_eval["explore_rescue_rate"])
         else:
-            rec.update(dict.fromkeys(RECORD_KEYS[10:17], nan))
+            rec.update(dict.fromkeys(POLICY_KEYS, nan))
         rec.update(n_rules=len(ruleset), n_conditions=int(ruleset.n_conditions),
                    text_lines=int(text_lines(ruleset)),
                    extraction_seconds=nan if extraction_seconds is None

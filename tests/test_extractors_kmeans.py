@@ -30,11 +30,14 @@ def experience(layouts=LAYOUTS, q=Q, batteries=None) -> Experience:
 def test_two_clusters_two_rules_hand_checked():
     exp = experience()
     rs = KMeansExtractor(n_clusters=2).fit(exp).rules_
-    assert len(rs) == 2 and sorted(r.action for r in rs.rules) == [0, 3]
-    by_action = {r.action: r for r in rs.rules}
+    assert len(rs) == 3 and sorted(r.action for r in rs.body) == [0, 3]
+    # The clusters cover every state: the default rule is fitted on all of them (a 3-3 tie
+    # goes to the lowest action) and never decides here.
+    assert rs.default.action == 0 and rs.default.support == 0
+    by_action = {r.action: r for r in rs.body}
     assert by_action[0].states.tolist() == sorted(exp.keys[:3].tolist())
     assert by_action[3].states.tolist() == sorted(exp.keys[3:].tolist())
-    assert all(r.support == 3 and r.confidence == 1.0 for r in rs.rules)
+    assert all(r.support == 3 and r.confidence == 1.0 for r in rs.body)
     assert rs.meta["extractor"] == "kmeans" and rs.meta["algorithm"] == "KMeans"
     assert (rs.predict(exp.states) == exp.actions).all()
     assert by_action[0].stats["mean_q"] == pytest.approx(Q[:3].mean(axis=0).tolist())
@@ -44,7 +47,8 @@ def test_the_listings_max_normalisation_flips_negative_q_values():
     # Dividing by a negative maximum reverses the order: the centroid's argmax is then the
     # worst action. "minmax" keeps the order.
     rs = KMeansExtractor(n_clusters=2, normalise="max").fit(experience()).rules_
-    by_size = {tuple(r.stats["mean_q"]): r.action for r in rs.rules}
+    by_size = {tuple(r.stats["mean_q"]): r.action for r in rs.body}
+    by_size.pop(tuple(rs.default.stats.get("mean_q", ())), None)
     for mean_q, action in by_size.items():
         assert action == int(np.argmin(mean_q))
     with pytest.raises(ValueError, match="largest Q-value, which is 0"):
@@ -67,7 +71,7 @@ def test_states_differing_only_in_battery_become_one_point():
     exp = experience(lay, q, batteries=[20] * 6 + [3])
     est = KMeansExtractor(n_clusters=2).fit(exp)
     assert est.rules_.meta["n_points"] == 6
-    assert sum(len(r.states) for r in est.rules_.rules) == 6
+    assert sum(len(r.states) for r in est.rules_.body) == 6
     raw = KMeansExtractor(n_clusters=2, duplicates="none").fit(exp).rules_
     assert raw.meta["n_points"] == 7
     with pytest.raises(ValueError, match="duplicates"):
@@ -80,8 +84,8 @@ def test_minibatch_path_finds_the_same_clusters():
     mb = KMeansExtractor(n_clusters=2, minibatch_threshold=3, fit_sample=6,
                          batch_size=6).fit(exp).rules_
     assert mb.meta["algorithm"] == "MiniBatchKMeans"
-    assert sorted((r.action, tuple(r.states)) for r in mb.rules) == \
-        sorted((r.action, tuple(r.states)) for r in full.rules)
+    assert sorted((r.action, tuple(r.states)) for r in mb.body) == \
+        sorted((r.action, tuple(r.states)) for r in full.body)
 
 
 def test_full_option_clusters_every_point_with_kmeans():
@@ -91,8 +95,9 @@ def test_full_option_clusters_every_point_with_kmeans():
     full = KMeansExtractor(n_clusters=2, minibatch_threshold=3, fit_sample=4, full=True)
     rules = full.fit(exp).rules_
     assert rules.meta["algorithm"] == "KMeans" and rules.meta["params"]["full"] is True
-    assert [(r.action, r.states.tolist(), r.stats) for r in rules.rules] == \
-        [(r.action, r.states.tolist(), r.stats) for r in default.rules]
+    assert [(r.action, r.states.tolist(), r.stats) for r in rules.body] == \
+        [(r.action, r.states.tolist(), r.stats) for r in default.body]
+    assert rules.default.action == default.default.action
     with pytest.raises(ValueError, match="full must be one of true, false"):
         KMeansExtractor(full="yes").fit(exp)
 
@@ -100,7 +105,7 @@ def test_full_option_clusters_every_point_with_kmeans():
 def test_more_clusters_than_points_and_determinism():
     exp = experience()
     a = KMeansExtractor().fit(exp).rules_  # k = 20 > 6 points
-    assert 1 <= len(a) <= 6 and sum(len(r.states) for r in a.rules) == 6
+    assert 1 <= len(a.body) <= 6 and sum(len(r.states) for r in a.body) == 6
     assert to_json(KMeansExtractor().fit(exp).rules_) == to_json(a)
     assert to_json(make_extractor("kmeans").fit(exp).rules_) == to_json(a)
 
@@ -130,3 +135,19 @@ def test_rejects_bad_parameters():
         KMeansExtractor(k=3)
     with pytest.raises(ValueError, match="min_share"):
         KMeansExtractor(generalise=True, min_share=0).fit(experience())
+
+
+def test_max_rules_bounds_the_rules_and_the_default_can_be_left_out():
+    exp = experience()
+    rs = KMeansExtractor(max_rules=3).fit(exp).rules_  # two clusters and the default
+    assert len(rs) == 3 and rs.default is not None and len(rs.body) == 2
+    bare = KMeansExtractor(n_clusters=2, default_rule=False).fit(exp).rules_
+    assert bare.default is None and [r.states.tolist() for r in bare.rules] == \
+        [r.states.tolist() for r in rs.body]
+    # The default decides states no cluster holds, so the rules never fall silent.
+    unseen = experience([". . .\n. . .\n. A ."], [[0, 0, 0, 0]]).states
+    assert rs.predict(unseen)[0] == rs.default.action and bare.predict(unseen)[0] == NO_RULE
+    with pytest.raises(ValueError, match="max_rules must be an integer >= 2"):
+        KMeansExtractor(max_rules=1)
+    with pytest.raises(ValueError, match="default_rule"):
+        KMeansExtractor(default_rule="no")

@@ -98,7 +98,7 @@ def test_then_full_kmeans_yields_one_dominant_cluster(tables):
         ext = make_extractor("kmeans", full=True, normalise="max", minibatch_threshold=1000)
         rules = ext.fit(exp).rules_
         assert rules.meta["algorithm"] == "KMeans"
-        sizes = np.array([len(r.states) for r in rules.rules])
+        sizes = np.array([len(r.states) for r in rules.body])
         shares[name] = sizes.max() / sizes.sum()
     assert shares["none"] > 0.98
     assert shares["limit"] < 0.8

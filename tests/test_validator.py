@@ -17,6 +17,7 @@ from dzenv.layout import parse_map
 from extractors.experience import collect_experience
 from extractors.formats import parse_thesis_text
 from extractors.ruleset import Predicate, Rule, RuleSet
+from extractors.ruleset import with_default as with_default_rule
 from extractors.tree import TreeExtractor
 from extractors.validator import (
     OBSTACLE,
@@ -26,6 +27,7 @@ from extractors.validator import (
     RuleValidator,
     classify_pairs,
     fidelity_coverage,
+    importance,
     plot_validity,
     validity,
     validity_of,
@@ -172,7 +174,24 @@ def test_fidelity_and_coverage():
     rs = RuleSet([Rule(3, predicates=(Predicate("right", ("obstacle",)),))], 2, 2, 20)
     states = batch_of("A X\n. .", "A X\n. .", "A .\n. .", ". .\nA .")
     res = fidelity_coverage(rs, states, np.array([3, 1, 0, 0]))
+    assert math.isnan(res.pop("fidelity_weighted"))  # no weights given
     assert res == {"fidelity": 0.5, "fidelity_all": 0.25, "coverage": 0.5}
+    # Weighted: the agreeing state weighs 3, the disagreeing one 1 (states without a rule do
+    # not count); a default rule decides the rest, but coverage counts the other rules only.
+    weighted = fidelity_coverage(rs, states, np.array([3, 1, 0, 0]), np.array([3, 1, 5, 5]))
+    assert weighted["fidelity_weighted"] == 0.75
+    with_default = with_default_rule(rs, states, np.array([3, 1, 0, 0]))
+    res = fidelity_coverage(with_default, states, np.array([3, 1, 0, 0]),
+                            np.array([3, 1, 5, 5]))
+    assert res["coverage"] == 0.5 and res["fidelity"] == 0.75 and res["fidelity_all"] == 0.75
+    assert res["fidelity_weighted"] == (3 + 5 + 5) / 14
+
+
+def test_importance_is_the_gap_between_best_and_worst_action():
+    q = np.array([[1.0, 4.0, -2.0, 0.0], [2.0, 2.0, 2.0, 2.0]])
+    assert importance(q).tolist() == [6.0, 0.0]
+    # Logits shifted by a constant (what softmax ignores) give the same weights.
+    assert importance(q + 7.5).tolist() == [6.0, 0.0]
 
 
 class FeatureAgent(Agent):
@@ -202,9 +221,14 @@ def test_score_gives_one_flat_record():
     rec = val.score(rules, agent, exp, extraction_seconds=0.25)
     assert tuple(rec) == RECORD_KEYS
     assert all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rec.values())
-    assert rec["fidelity"] == rec["fidelity_all"] == rec["coverage"] == 1.0
-    assert rec["train_fidelity"] == 1.0 and rec["train_coverage"] == 1.0
+    assert rec["fidelity"] == rec["fidelity_all"] == rec["fidelity_weighted"] == 1.0
+    heldout = val._agent_data(agent, need_eval=False)[0]
+    assert rec["coverage"] == 1.0 - rules.decided_by_default(heldout).mean()
+    assert rec["train_fidelity"] == 1.0
     assert rec["rules_fallback_pct"] == 0.0
+    if rules.default is not None:  # the default rule decides where no leaf rule fires
+        assert 0.0 <= rec["rules_default_pct"] <= 100.0
+    assert 0.0 <= rec["agent_explore_rescue_rate"] <= 1.0
     # A tree that copies the agent plays as the agent does.
     assert rec["rules_mean_return"] == rec["agent_mean_return"]
     assert rec["rules_rescue_rate"] == rec["agent_rescue_rate"]
@@ -298,3 +322,19 @@ def test_cli_module_help_and_exit_status(tmp_path):
     bad = subprocess.run(run + [str(tmp_path / "missing.txt")], capture_output=True, text=True,
                          check=False)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+def test_rules_alone_decide_and_the_default_share_is_counted():
+    cfg = EnvConfig()
+    agent = FeatureAgent(cfg)
+    body = RuleSet([Rule(0, predicates=(Predicate("survivor", ("up",)),))], 4, 4, 20)
+    states = collect_experience(agent, cfg, n_episodes=5, seed=0).states
+    rs = with_default_rule(body, states, agent.predict(states))
+    val = RuleValidator(cfg, n_heldout_episodes=5, n_policy_episodes=20, seed=0)
+    alone = val.rule_policy(rs, agent)
+    assert alone["fallback_pct"] == 0.0 and 0.0 < alone["default_pct"] < 100.0
+    # Without its default the body leaves most decisions to uniform random play.
+    assert val.rule_policy(body, agent)["fallback_pct"] > 0.0
+    played, plain = val.body_policy(rs), val.rule_policy(body, agent)
+    assert (played["rescue_rate"], played["mean_return"]) == (plain["rescue_rate"],
+                                                              plain["mean_return"])
