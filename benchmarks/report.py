@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from benchmarks.stats import bootstrap_ci, iqm
-from benchmarks.study import Cell
+from benchmarks.study import Cell, cell_relpath
 
 # The thesis's reported figures, the one place they live (its 4x4 setup, Q-table + k-means).
 THESIS = {
@@ -259,6 +259,21 @@ def _count_lines(path: Path) -> float:
         return float(sum(chunk.count(b"\n") for chunk in iter(lambda: fh.read(1 << 20), b"")))
 
 
+def best_rule_pictures(summary: pd.DataFrame, out: Path) -> list[tuple[str, str, int, str]]:
+    """``(agent, extractor, seed, relative path)`` of each pair's best cell's rules.png."""
+    if "rules_rescue_rate" not in summary or summary.empty:
+        return []
+    ok = summary[summary.status == "ok"]
+    found = []
+    for (agent, ext), group in ok.groupby(["agent", "extractor"]):
+        best = group.sort_values(["rules_rescue_rate", "seed"],
+                                 ascending=[False, True]).iloc[0]
+        rel = Path(cell_relpath(best.preset, agent, ext, int(best.seed))) / "rules.png"
+        if (out / rel).is_file():
+            found.append((agent, ext, int(best.seed), rel.as_posix()))
+    return found
+
+
 def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
                  seed: int = 0, skipped: list[str] | None = None) -> dict[str, Path]:
     """summary.csv, comparison.csv/.md, the plots and report.md over ``cells`` (the caller
@@ -306,6 +321,15 @@ def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
     if figures:
         parts.append("## Plots\n")
         parts += [f"![{name}]({path.relative_to(out)})\n" for name, path in figures.items()]
+    pictures = best_rule_pictures(summary, out)
+    if pictures:
+        parts += ["## Rules, pictured\n",
+                  "For each pair, the seed whose rules alone rescue the most (`rules.png` in "
+                  "every cell): each rule's condition on the agent's neighbourhood (blank: any "
+                  "value), its action as an arrow, the other conditions, support and "
+                  "confidence beneath; the first rule that fires decides.\n"]
+        parts += [f"### {agent} + {ext} (seed {seed})\n\n![{agent} {ext}]({rel})\n"
+                  for agent, ext, seed, rel in pictures]
     parts.append("Tables: `summary.csv` (one row per cell), `comparison.csv` (every metric "
                  "with its IQM `_iqm` and `_low`/`_high` bounds, `interval` saying which kind). "
                  "Cells: `cells/<preset>/<agent>/<extractor>/seed<k>/`.\n")

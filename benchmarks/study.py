@@ -440,6 +440,10 @@ def _run_cell(spec, name, ext, root, agent, experience, agent_eval, validator, t
     (tmp / "rules_readable.txt").write_text(formats.to_readable(ruleset))
     if ruleset.exact_body:  # the thesis text lists exact states; a default rule is left out
         formats.write_thesis_text(ruleset, tmp / "rules.txt")
+    from extractors.pictures import plot_rules
+
+    plot_rules(ruleset, tmp / "rules.png",
+               title=f"{spec['agent']} + {name}, seed {spec['seed']}: {len(ruleset)} rules")
     shutil.copyfile(agent_folder / "curve.csv", tmp / "curve.csv")
     metrics = {"status": "ok", **spec_ids(spec, name), **record,
                "training_seconds": training["training_seconds"],

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dzenv.features import FEATURES
 from dzenv.keys import unpack_key
 from dzenv.world import ACTION_NAMES, CELL_SYMBOLS
-from extractors.formats import _predicate_text, example_keys
+from extractors.formats import example_keys
 from extractors.ruleset import RuleSet
 
 # Cell values (dzenv.features.CELL_LABELS) and their colours.
@@ -24,6 +25,21 @@ _GRID_COLOURS = ("#ffffff", "#4d4d4d", "#e4572e", "#f3c623")  # by grid code
 # Neighbourhood features and their (row, col) offset from the agent.
 _CELLS = {"up": (-1, 0), "down": (1, 0), "left": (0, -1), "right": (0, 1), "here": (0, 0)}
 _ARROWS = {0: (0, -0.38), 1: (0, 0.38), 2: (-0.38, 0), 3: (0.38, 0)}  # (dx, dy), y downwards
+
+
+_LABELS = {f.name: f.values for f in FEATURES}
+
+
+def _condition(p) -> str:
+    """``survivor = up``, ``battery in {low, medium}``, or the complement where it is shorter:
+    ``survivor_path not up`` reads better than five of six values."""
+    rest = [v for v in _LABELS[p.feature] if v not in p.values]
+    if len(p.values) == 1:
+        return f"{p.feature} = {p.values[0]}"
+    if len(rest) < len(p.values):
+        return f"{p.feature} not {rest[0]}" if len(rest) == 1 else \
+            f"{p.feature} not in {{{', '.join(rest)}}}"
+    return f"{p.feature} in {{{', '.join(p.values)}}}"
 
 
 def _cell(ax, x, y, values):
@@ -51,7 +67,7 @@ def _predicate_panel(ax, rule):
         _cell(ax, 1 + dc, 1 + dr, by_feature.get(name))
     ax.text(1, 1, "A", ha="center", va="center", fontsize=9, fontweight="bold", alpha=0.35)
     _arrow(ax, 1, 1, rule.action)
-    others = [_predicate_text(p) for p in rule.predicates if p.feature not in _CELLS]
+    others = [_condition(p) for p in rule.predicates if p.feature not in _CELLS]
     return others
 
 
@@ -87,7 +103,7 @@ def plot_rules(ruleset: RuleSet, path: str | Path, max_rules: int = 16,
     n = max(len(rules), 1)
     n_cols = min(4, n)
     n_rows = -(-n // n_cols)
-    fig = Figure(figsize=(2.6 * n_cols, 2.9 * n_rows + 0.6))
+    fig = Figure(figsize=(2.8 * n_cols, 3.5 * n_rows + 0.6))
     FigureCanvasAgg(fig)
     for i, rule in enumerate(rules):
         ax = fig.add_subplot(n_rows, n_cols, i + 1)
@@ -96,7 +112,7 @@ def plot_rules(ruleset: RuleSet, path: str | Path, max_rules: int = 16,
         else:
             others = _predicate_panel(ax, rule)
         ax.set_xlim(-0.6, 2.6)
-        ax.set_ylim(2.6, -0.6)
+        ax.set_ylim(4.2, -0.6)  # room beneath the picture for the conditions
         ax.set_aspect("equal")
         ax.axis("off")
         head = f"{i + 1}. {ACTION_NAMES[rule.action]}"
@@ -105,14 +121,16 @@ def plot_rules(ruleset: RuleSet, path: str | Path, max_rules: int = 16,
         ax.set_title(head, fontsize=9)
         foot = others[:4] + ([f"+{len(others) - 4} more"] if len(others) > 4 else [])
         foot.append(f"support {int(rule.support)}, conf. {rule.confidence:.2f}")
-        ax.text(1, 2.75, "\n".join(foot), ha="center", va="top", fontsize=6.5,
-                transform=ax.transData)
+        ax.text(1, 2.65, "\n".join(foot), ha="center", va="top", fontsize=6.5)
     more = len(ruleset.rules) - len(rules)
     heading = title or f"{len(ruleset.rules)} rules (first rule that fires decides)"
     if more:
         heading += f"; {more} more not drawn"
     fig.suptitle(heading, fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    fig.text(0.5, 0.005, "cells: white empty, grey obstacle, red survivor, yellow charger, black "
+             "wall; pale blue: any of the values named (initials); dotted: any value",
+             ha="center", va="bottom", fontsize=7, color="#444444")
+    fig.tight_layout(rect=(0, 0.02, 1, 0.97))
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
     try:
