@@ -10,7 +10,12 @@ from dzenv.env import DisasterZoneEnv, DZState
 from dzenv.features import FEATURE_NAMES, FEATURES
 from dzenv.layout import format_grid, parse_map
 from dzenv.world import ACTION_NAMES
-from dzenv.wrappers import FlatObservation, StateKeyObservation, SymbolicObservation
+from dzenv.wrappers import (
+    EgocentricObservation,
+    FlatObservation,
+    StateKeyObservation,
+    SymbolicObservation,
+)
 
 ENV_ID = "DisasterZone-v0"
 
@@ -20,7 +25,8 @@ if ENV_ID not in registry:
 
 
 def make(config: EnvConfig | None = None, view: str | None = None, **kwargs):
-    """``gymnasium.make`` for a config, wrapped in a view: None, "flat", "symbolic" or "key".
+    """``gymnasium.make`` for a config, wrapped in a view: None, "flat", "symbolic", "key" or
+    "egocentric" (``EgocentricObservation`` with its defaults).
 
     Keyword arguments that are ``EnvConfig`` fields build the config (or override fields of
     ``config``); the rest (``render_mode``, ``disable_env_checker``, ...) go to ``gymnasium.make``.
@@ -30,9 +36,10 @@ def make(config: EnvConfig | None = None, view: str | None = None, **kwargs):
     import gymnasium
 
     views = {None: None, "flat": FlatObservation, "symbolic": SymbolicObservation,
-             "key": StateKeyObservation}
+             "key": StateKeyObservation, "egocentric": EgocentricObservation}
     if view not in views:
-        raise ValueError(f"view must be one of None, 'flat', 'symbolic', 'key'; got {view!r}")
+        raise ValueError(f"view must be one of None, 'flat', 'symbolic', 'key', 'egocentric'; "
+                         f"got {view!r}")
     fields = {f.name for f in dataclasses.fields(EnvConfig) if f.init}
     overrides = {k: kwargs.pop(k) for k in list(kwargs) if k in fields}
     if config is None:
@@ -44,7 +51,8 @@ def make(config: EnvConfig | None = None, view: str | None = None, **kwargs):
 
 
 __all__ = [
-    "ACTION_NAMES", "DZState", "DisasterZoneEnv", "EnvConfig", "ENV_ID", "FEATURES",
+    "ACTION_NAMES", "DZState", "DisasterZoneEnv", "EgocentricObservation", "EnvConfig", "ENV_ID",
+    "FEATURES",
     "FEATURE_NAMES", "FlatObservation", "StateKeyObservation", "SymbolicObservation",
     "format_grid", "make", "parse_map",
 ]

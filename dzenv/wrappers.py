@@ -3,6 +3,8 @@
 - ``FlatObservation``: one-hot grid, one-hot agent cell, battery; for neural agents.
 - ``SymbolicObservation``: the named features of ``dzenv.features``; for rule extraction.
 - ``StateKeyObservation``: one packed integer per Markov state; for tabular agents.
+- ``EgocentricObservation``: an agent-centred window of cell-type planes, battery and
+  (optionally) time left; for neural agents that must carry over to unseen layouts.
 """
 
 from __future__ import annotations
@@ -10,9 +12,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from dzenv.features import FEATURE_NAMES, FEATURES, symbolic_features
 from dzenv.keys import key_space_size, pack_key
+from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
 
 
 def flat_size(n_rows: int, n_cols: int, max_battery: int) -> int:
@@ -84,3 +88,133 @@ class StateKeyObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArg
         agent = obs["agent"]
         return int(pack_key(obs["grid"], int(agent[0]), int(agent[1]),
                             int(obs["battery"][0]), self.n_battery))
+
+
+# --- the egocentric view -------------------------------------------------------------------
+# One compiled encoder serves the wrapper, the vector environment (inside its compiled step)
+# and the agents' StateBatch path, so the three cannot drift apart.
+
+
+def egocentric_size(radius: int, max_battery: int, max_steps: int | None,
+                    time_scalar: bool = False, time_levels: int = 0) -> int:
+    """Length of the egocentric observation; time features count only with a step limit."""
+    width = 2 * radius + 1
+    n_time = 0 if max_steps is None else int(bool(time_scalar)) + int(time_levels)
+    return 4 * width * width + max_battery + 2 + n_time
+
+
+@njit(cache=True)
+def egocentric_encode(out, grid, row, col, battery, steps, radius, max_battery, max_steps,
+                      time_scalar, time_levels):
+    """Write the egocentric observation of one state into ``out`` (float32, zeroed here).
+
+    Planes (each ``(2r+1)**2``, row-major, centred on the agent): obstacle, survivor, charger,
+    off-grid. Then battery one-hot over 0..max_battery (clipped), battery / max_battery (above
+    1 only under thesis rules), and with ``max_steps > 0``: steps_left / max_steps if
+    ``time_scalar``, then a one-hot of ``time_levels`` equal bands of the steps left (lowest
+    band first). ``max_steps <= 0`` means no step limit: no time features.
+    """
+    out[:] = 0.0
+    n_rows, n_cols = grid.shape
+    width = 2 * radius + 1
+    area = width * width
+    for dr in range(-radius, radius + 1):
+        r = row + dr
+        for dc in range(-radius, radius + 1):
+            c = col + dc
+            k = (dr + radius) * width + (dc + radius)
+            if r < 0 or r >= n_rows or c < 0 or c >= n_cols:
+                out[3 * area + k] = 1.0
+                continue
+            v = grid[r, c]
+            if v == OBSTACLE:
+                out[k] = 1.0
+            elif v == SURVIVOR:
+                out[area + k] = 1.0
+            elif v == CHARGER:
+                out[2 * area + k] = 1.0
+    base = 4 * area
+    b = min(max(battery, 0), max_battery)
+    out[base + b] = 1.0
+    out[base + max_battery + 1] = battery / max_battery
+    base += max_battery + 2
+    if max_steps > 0:
+        left = min(max(max_steps - steps, 0), max_steps)
+        if time_scalar:
+            out[base] = left / max_steps
+            base += 1
+        if time_levels > 0:
+            out[base + min(left * time_levels // max_steps, time_levels - 1)] = 1.0
+
+
+@njit(cache=True)
+def egocentric_encode_batch(grids, rows, cols, batteries, steps, radius, max_battery,
+                            max_steps, time_scalar, time_levels, out):
+    for i in range(len(grids)):
+        egocentric_encode(out[i], grids[i], rows[i], cols[i], batteries[i], steps[i], radius,
+                          max_battery, max_steps, time_scalar, time_levels)
+    return out
+
+
+def egocentric_states(states, radius: int, max_battery: int, max_steps: int | None,
+                      time_scalar: bool = False, time_levels: int = 0) -> np.ndarray:
+    """``float32[N, D]`` egocentric observations of a ``dzenv.batch.StateBatch`` (unknown
+    battery read as full, unknown steps as the start of an episode)."""
+    n = egocentric_size(radius, max_battery, max_steps, time_scalar, time_levels)
+    out = np.zeros((len(states), n), dtype=np.float32)
+    if len(states):
+        egocentric_encode_batch(states.grids, states.rows, states.cols,
+                                states.known_batteries(max_battery), states.known_steps(),
+                                radius, max_battery, 0 if max_steps is None else max_steps,
+                                bool(time_scalar), int(time_levels), out)
+    return out
+
+
+def egocentric_space(radius: int, max_battery: int, max_steps: int | None, battery_cap: int,
+                     time_scalar: bool = False, time_levels: int = 0) -> spaces.Box:
+    n = egocentric_size(radius, max_battery, max_steps, time_scalar, time_levels)
+    high = np.ones(n, dtype=np.float32)
+    high[4 * (2 * radius + 1) ** 2 + max_battery + 1] = battery_cap / max_battery
+    return spaces.Box(np.zeros(n, np.float32), high, dtype=np.float32)
+
+
+def check_egocentric_args(radius, time_scalar, time_levels) -> None:
+    if isinstance(radius, bool) or not isinstance(radius, (int, np.integer)) or \
+            not 1 <= radius <= 64:
+        raise ValueError(f"radius must be an integer 1..64, got {radius!r}")
+    if not isinstance(time_scalar, (bool, np.bool_)):
+        raise ValueError(f"time_scalar must be True or False, got {time_scalar!r}")
+    if isinstance(time_levels, bool) or not isinstance(time_levels, (int, np.integer)) or \
+            not 0 <= time_levels <= 1000:
+        raise ValueError(f"time_levels must be an integer 0..1000, got {time_levels!r}")
+
+
+class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    """The agent-centred window (``radius`` 3: 7x7, the whole of a 4x4 grid from any cell).
+
+    Time features (``time_scalar``, ``time_levels``) read ``env.unwrapped.steps_taken`` and
+    are left out when the environment has no step limit. See ``egocentric_encode``.
+    """
+
+    def __init__(self, env: gym.Env, radius: int = 3, time_scalar: bool = False,
+                 time_levels: int = 0):
+        check_egocentric_args(radius, time_scalar, time_levels)
+        gym.utils.RecordConstructorArgs.__init__(self, radius=radius, time_scalar=time_scalar,
+                                                 time_levels=time_levels)
+        super().__init__(env)
+        cfg = env.unwrapped.config
+        self.radius, self.time_scalar, self.time_levels = int(radius), bool(time_scalar), \
+            int(time_levels)
+        self.observation_space = egocentric_space(self.radius, cfg.max_battery, cfg.max_steps,
+                                                  cfg.battery_cap, self.time_scalar,
+                                                  self.time_levels)
+
+    def observation(self, obs):
+        cfg = self.env.unwrapped.config
+        out = np.empty(self.observation_space.shape[0], dtype=np.float32)
+        egocentric_encode(out, obs["grid"], int(obs["agent"][0]), int(obs["agent"][1]),
+                          int(obs["battery"][0]), int(self.env.unwrapped.steps_taken),
+                          self.radius, cfg.max_battery,
+                          0 if cfg.max_steps is None else cfg.max_steps,
+                          self.time_scalar, self.time_levels)
+        return out

@@ -3,11 +3,14 @@
 import numpy as np
 import pytest
 
-from agents import make_agent
+from agents import load_agent, make_agent
 from agents.base import CURVE_COLUMNS
+from agents.evaluate import evaluate_policy
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
+from dzenv.vector import DisasterZoneVecEnv
+from dzenv.wrappers import egocentric_states
 
 CFG = EnvConfig(size=3, n_obstacles=1, n_survivors=2, n_chargers=1, max_battery=10,
                 max_steps=30)
@@ -19,7 +22,7 @@ def states(n=10):
 
 
 def test_dqn_smoke_trains_and_acts():
-    agent = make_agent("dqn", CFG, seed=0)
+    agent = make_agent("dqn", CFG, seed=0, learning_starts=500)
     assert agent.budget_unit == "steps"
     curve = agent.learn(3000)
     assert list(curve.columns) == list(CURVE_COLUMNS) and len(curve) > 10
@@ -60,7 +63,93 @@ def test_dqn_reward_scale_trains_on_scaled_rewards_but_records_the_env_rewards()
             for s in (0.1, 1.0))
     ca, cb = a.learn(400), b.learn(400)
     assert ca.equals(cb)
-    assert a.model.replay_buffer.rewards[:400].sum() == pytest.approx(
-        0.1 * b.model.replay_buffer.rewards[:400].sum(), rel=1e-5)
+    rows = a.model.replay_buffer.pos  # one row per vector step of all the worlds
+    assert rows == b.model.replay_buffer.pos > 0
+    assert a.model.replay_buffer.rewards[:rows].sum() == pytest.approx(
+        0.1 * b.model.replay_buffer.rewards[:rows].sum(), rel=1e-5)
+    assert a.model.replay_buffer.rewards[:rows].sum() != 0
     with pytest.raises(ValueError, match="reward_scale"):
         make_agent("dqn", CFG, reward_scale=0)
+
+
+def test_ppo_smoke_trains_on_the_vector_env_and_its_curve_has_the_env_returns():
+    agent = make_agent("ppo", CFG, seed=0, n_steps=64, batch_size=128, n_epochs=1)
+    assert isinstance(agent.model.get_env().venv, DisasterZoneVecEnv)
+    curve = agent.learn(2048)
+    assert list(curve.columns) == list(CURVE_COLUMNS) and len(curve) > 30
+    assert (curve["episode"] == np.arange(len(curve))).all()
+    # Unscaled returns: an episode of at most 30 steps on battery 10 loses at most 2+3+10 a step.
+    assert curve["return"].min() >= -30 * 15 and curve["return"].max() > 0
+    assert (curve["rescued"] <= 2).all() and (curve["steps"] <= 30).all()
+    more = agent.learn(512)
+    assert more["episode"].iloc[0] == len(curve)
+
+
+def test_flat_view_still_trains():
+    agent = make_agent("ppo", CFG, seed=0, view="flat", n_envs=2, n_steps=64, batch_size=64,
+                       n_epochs=1)
+    curve = agent.learn(256)
+    assert len(curve) > 3
+    assert agent.action_values(states()).shape == (10, 4)
+    assert agent.model.observation_space.shape == (9 * 5 + 10 + 2,)
+
+
+def test_action_values_read_the_training_view():
+    agent = make_agent("dqn", CFG, seed=0, time_levels=2, learning_starts=100)
+    agent.learn(300)
+    batch = states()
+    batch.steps[:] = np.arange(10)
+    obs = egocentric_states(batch, 3, CFG.max_battery, CFG.max_steps, True, 2)
+    np.testing.assert_array_equal(agent.observations(batch), obs)
+    import torch
+    with torch.no_grad():
+        want = agent.model.q_net(torch.as_tensor(obs)).double().numpy()
+    np.testing.assert_array_equal(agent.action_values(batch), want)
+
+
+@pytest.mark.parametrize("name", ["dqn", "ppo"])
+def test_save_load_round_trip_keeps_the_egocentric_view(tmp_path, name):
+    small = {"dqn": {"learning_starts": 100}, "ppo": {"n_steps": 64, "batch_size": 64}}[name]
+    agent = make_agent(name, CFG, seed=1, radius=2, time_levels=3, n_envs=4, **small)
+    agent.learn(600)
+    agent.save(tmp_path / name)
+    back = load_agent(tmp_path / name)
+    assert back.params == agent.params and back.params["view"] == "egocentric"
+    batch = states()
+    np.testing.assert_array_equal(back.action_values(batch), agent.action_values(batch))
+    assert back.model.observation_space == agent.model.observation_space
+
+
+@pytest.mark.parametrize("name", ["dqn", "ppo"])
+def test_sampled_policy_is_seeded_and_differs_from_greedy(name):
+    small = {"dqn": {"learning_starts": 100}, "ppo": {"n_steps": 64, "batch_size": 64}}[name]
+    agent = make_agent(name, CFG, seed=0, **small)
+    agent.learn(512)
+    batch = states(200)
+    a, b = (agent.sample_actions(batch, np.random.default_rng(3)) for _ in range(2))
+    np.testing.assert_array_equal(a, b)
+    assert a.dtype == np.int64 and ((a >= 0) & (a < 4)).all()
+    greedy = agent.predict(batch)
+    differ = (a != greedy).mean()
+    assert 0 < differ < 1
+    rng = np.random.default_rng(0)
+    result = evaluate_policy(lambda s: agent.sample_actions(s, rng), CFG, 20, seed=0)
+    assert 0 <= result["rescue_rate"] <= 1
+
+
+def test_bad_view_parameters():
+    with pytest.raises(ValueError, match="view"):
+        make_agent("ppo", CFG, view="pixels")
+    with pytest.raises(ValueError, match="n_envs"):
+        make_agent("dqn", CFG, n_envs=0)
+    with pytest.raises(ValueError, match="radius"):
+        make_agent("dqn", CFG, radius=0)
+    with pytest.raises(ValueError, match="reward_scale"):
+        make_agent("ppo", CFG, reward_scale=-1)
+
+
+def test_ppo_same_seed_same_network():
+    a, b = (make_agent("ppo", CFG, seed=7, n_steps=32, batch_size=64) for _ in range(2))
+    ca, cb = a.learn(512), b.learn(512)
+    assert ca.equals(cb)
+    np.testing.assert_array_equal(a.action_values(states()), b.action_values(states()))

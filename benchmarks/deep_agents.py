@@ -1,0 +1,74 @@
+"""Train one SB3 agent (``dqn`` or ``ppo``) on the thesis preset's layout sizes, then evaluate it
+greedy (``predict``) and sampled (``sample_actions``: PPO's distribution, DQN epsilon 0.05) on
+the held-out layouts of ``evaluate_policy(..., seed=SEED)``. Prints one JSON line with the
+training seconds (wall and process CPU: on a shared machine the CPU time is the one-core
+figure).
+
+    NUMBA_NUM_THREADS=1 python -m benchmarks.deep_agents ppo --steps 1000000 --seed 0
+    python -m benchmarks.deep_agents dqn --steps 100000 --set batch_size=128
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("agent", choices=("dqn", "ppo"))
+    parser.add_argument("--steps", type=int, required=True, help="training budget (env steps)")
+    parser.add_argument("--seed", type=int, default=0, help="training and evaluation seed")
+    parser.add_argument("--episodes", type=int, default=1000, help="held-out episodes")
+    parser.add_argument("--rules", default="v1")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
+                        help="an agent parameter, e.g. --set 'net_arch=[128, 128]'")
+    args = parser.parse_args(argv)
+    params = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError("no '='")
+            params[key] = json.loads(value)
+        except ValueError as exc:
+            print(f"deep_agents: --set {item!r} must be KEY=JSON ({exc})", file=sys.stderr)
+            return 2
+    import numpy as np
+    import torch
+
+    from agents import make_agent
+    from agents.evaluate import evaluate_policy
+    from dzenv.config import EnvConfig
+
+    torch.set_num_threads(1)
+    try:
+        cfg = EnvConfig(rules=args.rules)
+        agent = make_agent(args.agent, cfg, seed=args.seed, **params)
+        wall, cpu = time.perf_counter(), time.process_time()
+        curve = agent.learn(args.steps)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        greedy = evaluate_policy(agent.predict, cfg, args.episodes, seed=args.seed)
+        rng = np.random.default_rng(args.seed)
+        sampled = evaluate_policy(lambda s: agent.sample_actions(s, rng), cfg, args.episodes,
+                                  seed=args.seed)
+    except ValueError as exc:
+        print(f"deep_agents: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({
+        "agent": args.agent, "seed": args.seed, "steps": args.steps, "params": params,
+        "train_s": round(wall, 1), "cpu_s": round(cpu, 1),
+        "greedy_rescue": round(greedy["rescue_rate"], 4),
+        "greedy_return": round(greedy["mean_return"], 2),
+        "sampled_rescue": round(sampled["rescue_rate"], 4),
+        "sampled_return": round(sampled["mean_return"], 2),
+        "train_episodes": len(curve),
+        "last_2000_rescued": round(float(curve.tail(2000)["rescued"].mean()), 3),
+    }), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
