@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from abc import ABC, abstractmethod
+from importlib import metadata
 from pathlib import Path
 from typing import ClassVar
 
@@ -22,6 +23,7 @@ import pandas as pd
 
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from extractors.base import PluginLoadError  # one error for every failing plugin
 
 CURVE_COLUMNS = ("episode", "return", "rescued", "steps", "battery_out")
 AGENT_FORMAT = "dzrules-agent"
@@ -42,6 +44,15 @@ class Agent(ABC):
     name: ClassVar[str]
     budget_unit: ClassVar[str] = "episodes"
     defaults: ClassVar[dict] = {}
+    #: ``predict`` is the argmax of ``action_values``, so whoever holds the values already (an
+    #: extractor labelling millions of table states) need not ask again. Set automatically to
+    #: False for a subclass that overrides ``predict``.
+    predict_is_argmax: ClassVar[bool] = True
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "predict" in cls.__dict__ and "predict_is_argmax" not in cls.__dict__:
+            cls.predict_is_argmax = False
 
     def __init__(self, env_config: EnvConfig, seed: int = 0, **params):
         unknown = sorted(set(params) - set(self.defaults))
@@ -103,21 +114,33 @@ class Agent(ABC):
         """Read what ``_save_state`` wrote, raising ``AgentFileError`` on anything odd."""
 
 
-AGENTS: dict[str, type[Agent]] = {}
+ENTRY_POINT_GROUP = "dzrules.agents"
 
 
-def register_agent(cls: type[Agent]) -> type[Agent]:
-    AGENTS[cls.name] = cls
-    return cls
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def available_agents() -> list[str]:
+    """Every agent registered under the entry-point group ``dzrules.agents`` (the built-ins in
+    this project's ``pyproject.toml``, plugins in theirs)."""
+    return sorted(_entry_points())
 
 
 def agent_class(name: str) -> type[Agent]:
-    from agents import _load_builtins
-
-    _load_builtins()
-    if name not in AGENTS:
-        raise UnknownAgentError(f"unknown agent {name!r}; allowed: {', '.join(sorted(AGENTS))}")
-    return AGENTS[name]
+    eps = _entry_points()
+    if name not in eps:
+        raise UnknownAgentError(f"unknown agent {name!r}; allowed: "
+                                f"{', '.join(sorted(eps)) or 'none installed'}")
+    try:
+        cls = eps[name].load()
+    except Exception as exc:  # a plugin may fail in any way; name it and say why
+        raise PluginLoadError(f"agent plugin {name!r} ({eps[name].value}) failed to load: "
+                              f"{type(exc).__name__}: {exc}") from exc
+    if not (isinstance(cls, type) and issubclass(cls, Agent)):
+        raise PluginLoadError(f"agent plugin {name!r} ({eps[name].value}) is not an "
+                              "agents.Agent subclass")
+    return cls
 
 
 def make_agent(name: str, env_config: EnvConfig, seed: int = 0, **params) -> Agent:

@@ -34,7 +34,7 @@ import pandas as pd
 from numba import njit
 from tqdm.auto import tqdm
 
-from agents.base import CURVE_COLUMNS, Agent, register_agent
+from agents.base import CURVE_COLUMNS, Agent
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
 from dzenv.world import (
@@ -46,7 +46,7 @@ from dzenv.world import (
 OBJECTIVES = ("rescue", "return")
 _CACHE_BYTES = 1024 * 2**20
 # The most recent layouts stay cached even beyond the byte budget: an evaluation plays 64
-# layouts in lockstep (``agents.evaluate``) and would otherwise re-plan each of them at every
+# layouts in lockstep (``dzenv.evaluate``) and would otherwise re-plan each of them at every
 # step under thesis rules (~73 MB a plan: 64 plans are ~4.7 GB).
 _KEEP_PLANS = 64
 # Values stay below 2**52 so that the return term keeps sub-unit resolution next to A * rescued.
@@ -199,7 +199,6 @@ class _Plan:
                        steps_left, self.big_a, self.big_b)
 
 
-@register_agent
 class OracleAgent(Agent):
     """Exact planner for the steps left; ``objective`` ``"rescue"`` (most rescues, then the
     earliest, then return) or ``"return"`` (highest return). Needs no training.

@@ -21,7 +21,7 @@ from numba import njit
 from tqdm.auto import tqdm
 
 from agents import qtable_fast as fast
-from agents.base import CURVE_COLUMNS, Agent, AgentFileError, register_agent
+from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from agents.tabular import check_rates
 from dzenv.batch import StateBatch
 from dzenv.features import (
@@ -62,7 +62,6 @@ def _pack_many(grids, rows, cols, batteries, n_battery):
     return out
 
 
-@register_agent
 class QTableAgent(Agent):
     """Tabular Q-learning; budget in episodes.
 
@@ -217,7 +216,7 @@ class QTableAgent(Agent):
             from agents.two_level import learn_two_level
 
             return learn_two_level(self, budget, progress)
-        from agents.evaluate import EVAL_SEED_BASE
+        from dzenv.evaluate import EVAL_SEED_BASE
 
         if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 0:
             raise ValueError(f"budget must be a whole number of episodes >= 0, got {budget!r}")

@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from agents.base import Agent, register_agent
-from agents.rollout import run_episodes
+from agents.base import Agent
+from dzenv.rollout import run_episodes
 
 _NOISE_STREAM = 0xACE  # the action-value generator: default_rng([seed, _NOISE_STREAM])
 
 
-@register_agent
 class RandomAgent(Agent):
     """Acts uniformly at random. Its action values are fresh uniform noise on every call, drawn
     from a generator seeded by the agent's seed, so that ``predict`` (their argmax) is a uniform

@@ -35,7 +35,7 @@ import pandas as pd
 import torch
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 
-from agents.base import CURVE_COLUMNS, Agent, AgentFileError, register_agent
+from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
 from dzenv.wrappers import FlatObservation, check_egocentric_args, egocentric_states
@@ -228,7 +228,6 @@ def _ppo():
     return PPO
 
 
-@register_agent
 class DQNAgent(SB3Agent):
     """SB3 DQN. Defaults: see ``docs/agents.md`` for how they were chosen.
 
@@ -254,7 +253,6 @@ class DQNAgent(SB3Agent):
         return actions
 
 
-@register_agent
 class PPOAgent(SB3Agent):
     """SB3 PPO; action values are the policy's logits (argmax = its greedy action)."""
 

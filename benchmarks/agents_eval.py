@@ -4,7 +4,7 @@
     python -m benchmarks.agents_eval --agents random oracle --episodes 200
 
 Each agent trains with its budget (``--qtable-episodes``, ``--dqn-steps``; the fixed layout uses
-the ``--fixed-*`` budgets), then plays the held-out episodes of ``agents.evaluate``.
+the ``--fixed-*`` budgets), then plays the held-out episodes of ``dzenv.evaluate``.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import argparse
 import time
 
 from agents import make_agent
-from agents.evaluate import evaluate_agent
 from dzenv.config import EnvConfig
+from dzenv.evaluate import evaluate_agent
 
 FIXED_LAYOUT = """A . S X
 X . C .

@@ -3,7 +3,7 @@
     python -m benchmarks.ceilings                          # thesis preset sizes, v1, seed 0
     python -m benchmarks.ceilings --reward-rescue 20 --seeds 0 1 2 3 4
 
-For each evaluation seed, on the layouts of ``agents.evaluate.evaluate_policy(..., n, seed)``:
+For each evaluation seed, on the layouts of ``dzenv.evaluate.evaluate_policy(..., n, seed)``:
 the rescue-objective and the return-objective oracles' rescue rate and return (as evaluated,
 episodes played), uniform random play (the ``random`` agent), how many survivors a BFS from the
 start can reach at all, an independent exact search of the best rescue count (breadth-first
@@ -26,12 +26,12 @@ import numpy as np
 from numba import njit
 
 from agents import make_agent
-from agents.evaluate import eval_seed, evaluate_policy
 from agents.oracle import OracleAgent
 from benchmarks.stats import bootstrap_ci
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
+from dzenv.evaluate import eval_seed, evaluate_policy
 from dzenv.world import OBSTACLE, SURVIVOR, is_terminal, sample_layout, step_world
 
 FORMULA = ("normalised return = (return - random return) / (return-optimal oracle return - "

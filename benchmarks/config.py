@@ -266,7 +266,7 @@ MAX_STATE_BYTES = 4 * 2**30
 def check_memory(cfg, experience: dict, validator: dict) -> None:
     """Refuse, before anything runs, settings whose rollouts could not fit in memory: a
     32x32 grid with a million-step limit would need hundreds of GB of states."""
-    from agents.rollout import episode_cap
+    from dzenv.rollout import episode_cap
     from extractors.experience import collect_experience
     from extractors.validator import RuleValidator
 

@@ -40,8 +40,8 @@ def main(argv=None) -> int:
     import torch
 
     from agents import make_agent
-    from agents.evaluate import evaluate_policy
     from dzenv.config import EnvConfig
+    from dzenv.evaluate import evaluate_policy
 
     torch.set_num_threads(1)
     try:

@@ -21,9 +21,9 @@ import time
 import numpy as np
 
 from agents import make_agent
-from agents.evaluate import evaluate_policy
 from benchmarks.stats import bootstrap_ci
 from dzenv.config import EnvConfig
+from dzenv.evaluate import evaluate_policy
 
 EVAL_EPSILON = 0.05
 

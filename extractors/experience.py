@@ -8,15 +8,16 @@ layouts every other part of the harness sees for those seeds.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 import pandas as pd
 
 import dzenv
-from agents.base import Agent
-from agents.evaluate import EVAL_SEED_BASE
-from agents.rollout import Policy, Rollout, episode_cap, rollout  # noqa: F401  (re-exported)
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.evaluate import EVAL_SEED_BASE
+from dzenv.rollout import Policy, Rollout, episode_cap, rollout  # noqa: F401  (re-exported)
 from extractors.base import Experience, Transitions
 from extractors.ruleset import state_keys
 
@@ -39,15 +40,24 @@ def _rows(batch: StateBatch) -> np.ndarray:
                            batch.cols[:, None], batch.batteries[:, None]], axis=1)
 
 
-def _greedy(agent: Agent, states: StateBatch, q_values: np.ndarray) -> np.ndarray:
-    # The base predict is the argmax of action_values: reuse the values already computed
-    # instead of asking again for millions of table states.
-    if type(agent).predict is Agent.predict:
+class Teacher(Protocol):
+    """What an extractor needs of an agent (any object will do; no agent class is imported):
+    greedy actions, action values, and the states it stored while learning, if any."""
+
+    def predict(self, states: StateBatch) -> np.ndarray: ...
+    def action_values(self, states: StateBatch) -> np.ndarray: ...
+    def visited_states(self) -> StateBatch | None: ...
+
+
+def _greedy(agent: Teacher, states: StateBatch, q_values: np.ndarray) -> np.ndarray:
+    # Labels from the values already in hand where they are the agent's greedy choice: one
+    # consistent snapshot, and no second pass over millions of table states.
+    if getattr(agent, "predict_is_argmax", False):
         return np.argmax(q_values, axis=1).astype(np.int64)
     return np.asarray(agent.predict(states), dtype=np.int64)
 
 
-def collect_experience(agent: Agent, env_config: EnvConfig, *, n_episodes: int = 200,
+def collect_experience(agent: Teacher, env_config: EnvConfig, *, n_episodes: int = 200,
                        seed: int = 0, epsilon: float = 0.1,
                        max_states: int | None = None,
                        max_episode_steps: int | None = None) -> Experience:
@@ -59,7 +69,7 @@ def collect_experience(agent: Agent, env_config: EnvConfig, *, n_episodes: int =
     ``max_states`` keeps the rolled-out states the transitions need (truncating the transitions
     if even those are too many) and fills up with a seeded sample of the table.
     ``max_episode_steps`` caps each rollout episode (default: the config's ``max_steps``,
-    ``agents.rollout.ROLLOUT_CAP`` without one).
+    ``dzenv.rollout.ROLLOUT_CAP`` without one).
     """
     if max_states is not None and max_states < 1:
         raise ValueError(f"max_states must be a positive integer or None, got {max_states!r}")

@@ -21,11 +21,11 @@ import numpy as np
 from numba import njit
 
 import dzenv
-from agents.evaluate import eval_seed, evaluate_agent, evaluate_policy
-from agents.rollout import episode_cap
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.evaluate import eval_seed, evaluate_agent, evaluate_policy
 from dzenv.keys import unpack_key
+from dzenv.rollout import episode_cap
 from dzenv.world import DEFAULT_REWARDS, step_world
 from extractors.experience import rollout
 from extractors.formats import text_lines
@@ -207,7 +207,7 @@ def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.nd
 
 
 def heldout_seeds(seed: int, n: int) -> list[int]:
-    """Held-out layouts, as ``agents.evaluate``: ``EVAL_SEED_BASE + seed * 100_000 + i``."""
+    """Held-out layouts, as ``dzenv.evaluate``: ``EVAL_SEED_BASE + seed * 100_000 + i``."""
     return [eval_seed(int(seed), i) for i in range(n)]
 
 
@@ -215,7 +215,7 @@ def heldout_states(agent, env_config: EnvConfig, n_episodes: int = 50, seed: int
                    epsilon: float = 0.1, max_episode_steps: int | None = None) -> StateBatch:
     """States the agent visits on fresh layouts (never used in fitting), greedy with
     ``epsilon`` exploration for variety; as visited (revisits count), so that fidelity weighs
-    states as the agent's own play does. Episodes stop at ``agents.rollout.episode_cap``."""
+    states as the agent's own play does. Episodes stop at ``dzenv.rollout.episode_cap``."""
     ro = rollout(lambda: dzenv.make(env_config), heldout_seeds(seed, n_episodes), agent.predict,
                  epsilon=epsilon, rng=np.random.default_rng([int(seed), 0xE7A1]),
                  max_episode_steps=episode_cap(env_config, max_episode_steps))
@@ -231,7 +231,7 @@ class RuleValidator:
     the rules as a patch on the agent). ``order`` is the check order of the headline
     ``valid_pct, obstacle_pct, static_pct``; both orders are recorded besides. Episodes stop
     after ``max_episode_steps`` (default: the config's ``max_steps``,
-    ``agents.rollout.ROLLOUT_CAP`` without one).
+    ``dzenv.rollout.ROLLOUT_CAP`` without one).
     """
 
     def __init__(self, env_config: EnvConfig, n_heldout_episodes: int = 50,

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from agents import make_agent
-from agents.evaluate import EVAL_SEED_BASE, evaluate_agent, evaluate_policy
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
+from dzenv.evaluate import EVAL_SEED_BASE, evaluate_agent, evaluate_policy
 
 CFG = EnvConfig(size=3, n_obstacles=1, n_survivors=2, n_chargers=1, max_battery=10,
                 max_steps=30)
@@ -66,3 +66,25 @@ def test_bad_arguments(kwargs, match):
 def test_bad_policy_output():
     with pytest.raises(ValueError, match="outside"):
         evaluate_policy(lambda s: np.full(len(s), 7), CFG, n_episodes=2)
+
+
+def test_predict_is_argmax_follows_an_override():
+    from agents.base import Agent
+
+    class Plain(Agent):
+        name = "plain-test"
+
+        def learn(self, budget, progress=False):
+            raise NotImplementedError
+
+        def action_values(self, states):
+            return np.zeros((len(states), 4))
+
+    class Own(Plain):
+        name = "own-test"
+
+        def predict(self, states):
+            return np.full(len(states), 3, dtype=np.int64)
+
+    assert Plain.predict_is_argmax and not Own.predict_is_argmax
+    assert make_agent("qtable", CFG).predict_is_argmax

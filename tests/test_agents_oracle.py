@@ -5,11 +5,11 @@ import itertools
 import numpy as np
 import pytest
 
-from agents.evaluate import eval_seed, evaluate_policy
 from agents.oracle import OracleAgent
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
+from dzenv.evaluate import eval_seed, evaluate_policy
 from dzenv.world import SURVIVOR, step_world
 
 # Rewards unlike the thesis's: all positive (so stopping early is not free), and fractional.

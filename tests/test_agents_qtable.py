@@ -10,13 +10,13 @@ import pytest
 
 from agents import load_agent, make_agent
 from agents.base import AgentFileError
-from agents.evaluate import evaluate_agent
 from agents.oracle import OracleAgent
 from agents.qtable import QTableAgent
 from agents.qtable_reference import train_reference
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
+from dzenv.evaluate import evaluate_agent
 from dzenv.features import feature_codes
 from dzenv.wrappers import SymbolicObservation
 from extractors.experience import collect_experience

@@ -5,10 +5,10 @@ import pytest
 
 from agents import load_agent, make_agent
 from agents.base import CURVE_COLUMNS
-from agents.evaluate import evaluate_policy
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
+from dzenv.evaluate import evaluate_policy
 from dzenv.vector import DisasterZoneVecEnv
 from dzenv.wrappers import egocentric_states
 

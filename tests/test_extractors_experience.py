@@ -5,9 +5,9 @@ import pytest
 
 from agents import make_agent
 from agents.base import Agent
-from agents.evaluate import EVAL_SEED_BASE
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.evaluate import EVAL_SEED_BASE
 from extractors.experience import collect_experience, rollout, training_seeds
 from extractors.ruleset import state_keys
 

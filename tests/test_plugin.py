@@ -38,6 +38,27 @@ class MajorityExtractor(Extractor):
         self.rules_ = RuleSet([rule], cfg.n_rows, cfg.n_cols, cfg.max_battery,
                               meta={"extractor": self.name})
         return self
+
+
+import pandas as pd
+
+from agents import Agent
+
+
+class RightAgent(Agent):
+    """Always Right: an agent plugin in one module."""
+
+    name = "demo_right"
+    budget_unit = "episodes"
+    defaults = {}
+
+    def learn(self, budget, progress=False):
+        return pd.DataFrame(columns=["episode", "return", "rescued", "steps", "battery_out"])
+
+    def action_values(self, states):
+        q = np.zeros((len(states), 4))
+        q[:, 3] = 1.0
+        return q
 '''
 
 ENTRY_POINTS = """\
@@ -45,6 +66,10 @@ ENTRY_POINTS = """\
 demo_majority = dzplugin_demo:MajorityExtractor
 broken = dzplugin_broken:Extractor
 notone = dzplugin_demo:np
+
+[dzrules.agents]
+demo_right = dzplugin_demo:RightAgent
+broken_agent = dzplugin_broken:Agent
 """
 
 
@@ -106,3 +131,19 @@ def test_variants_are_registered_with_their_option_on():
     assert isinstance(gen, KMeansExtractor) and gen.generalise is True
     assert isinstance(viper, TreeExtractor) and viper.viper is True
     assert make_extractor("kmeans").generalise is False and make_extractor("tree").viper is False
+
+
+def test_agent_plugins_are_found_through_entry_points(installed):
+    from agents import PluginLoadError as AgentPluginError
+    from agents import UnknownAgentError, agent_class, available_agents, make_agent
+    from agents.qtable import QTableAgent
+    from dzenv.evaluate import evaluate_agent
+
+    assert {"qtable", "oracle", "demo_right"} <= set(available_agents())
+    assert agent_class("qtable") is QTableAgent
+    agent = make_agent("demo_right", EnvConfig(), seed=0)
+    assert evaluate_agent(agent, n_episodes=3)["n_episodes"] == 3.0
+    with pytest.raises(AgentPluginError, match="'broken_agent'.*needs libfoo"):
+        agent_class("broken_agent")
+    with pytest.raises(UnknownAgentError, match="unknown agent 'nope'; allowed: .*demo_right"):
+        make_agent("nope", EnvConfig())

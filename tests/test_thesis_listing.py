@@ -10,11 +10,11 @@ import pytest
 
 import dzenv
 from agents import make_agent
-from agents.evaluate import evaluate_policy
-from agents.rollout import ROLLOUT_CAP, episode_cap, rollout, run_episodes
 from benchmarks.config import HarnessError, resolve
 from benchmarks.run import main
 from dzenv.config import EnvConfig
+from dzenv.evaluate import evaluate_policy
+from dzenv.rollout import ROLLOUT_CAP, episode_cap, rollout, run_episodes
 from dzenv.world import EMPTY, sample_layout
 from extractors import make_extractor
 from extractors.experience import collect_experience

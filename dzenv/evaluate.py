@@ -7,7 +7,7 @@ batch of states (a network or a rule set is far cheaper batched than called stat
 Per episode: return; rescue rate = survivors rescued / survivors at the start; success = all
 rescued; battery death = the battery ran out with survivors left; length = steps. Each mean
 comes with its sample standard deviation across episodes (``std_*``; 0 for one episode).
-Without a step limit (``max_steps=None``) an episode stops after ``agents.rollout.ROLLOUT_CAP``
+Without a step limit (``max_steps=None``) an episode stops after ``dzenv.rollout.ROLLOUT_CAP``
 steps (or ``max_episode_steps``): a policy that camps on a charger still ends.
 """
 
@@ -17,10 +17,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from agents.rollout import episode_cap, rollout
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
+from dzenv.rollout import episode_cap, rollout
 
 EVAL_SEED_BASE = 1_000_000_000
 _SEEDS_PER_EVAL = 100_000
@@ -57,7 +57,7 @@ def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 100
 
     An action of -1 means "no action": ``fallback(StateBatch)`` chooses instead (default:
     uniform random). ``max_episode_steps`` caps each episode (default: the config's
-    ``max_steps``, ``agents.rollout.ROLLOUT_CAP`` without one). Returns floats:
+    ``max_steps``, ``dzenv.rollout.ROLLOUT_CAP`` without one). Returns floats:
     ``mean_return, rescue_rate, success_rate, battery_death_rate, mean_length``, each with its
     ``std_*``, and ``n_episodes``.
     """
