@@ -36,11 +36,158 @@ class DZState:
 
 
 class DisasterZoneEnv(gym.Env):
-    """Search and rescue on a grid: rescue every survivor before the battery runs out.
+    r"""Search and rescue on a grid: rescue every survivor before the battery runs out.
 
-    Actions: 0 Up, 1 Down, 2 Left, 3 Right. Observation: a dict of ``grid`` (codes 0 empty,
-    1 obstacle, 2 survivor, 3 charger), ``agent`` (row, col) and ``battery``. The rules are in
-    ``dzenv.world``; see the README for the two rule sets.
+    ## Description
+    A rescue robot moves on an ``n_rows x n_cols`` grid whose cells are empty, obstacles
+    (debris), survivors or chargers. It rescues a survivor by stepping onto the survivor's
+    cell, which then becomes empty. Every step costs one unit of battery, except a step that
+    ends on a charger, which adds three. The episode is won when nobody is left to rescue and
+    lost when the battery runs out.
+
+    The rules are written once, as compiled functions on plain arrays, in ``dzenv.world``
+    (``step_world``, ``is_terminal``, ``sample_layout``); this class is a thin Gymnasium shell
+    around them, and the fast tabular loops and ``dzenv.vector.DisasterZoneVecEnv`` call the
+    very same functions. Two rule sets exist, chosen by ``rules`` (see Version History).
+
+    Grid codes (``dzenv.world``): 0 empty, 1 obstacle, 2 survivor, 3 charger. The agent is not
+    stored in the grid; its position travels beside it. Map strings (``layout``,
+    ``dzenv.layout.parse_map``) write the codes as ``.`` ``X`` ``S`` ``C`` and the agent's
+    start as ``A`` (on an empty cell).
+
+    ## Action Space
+    ``Discrete(4)``, in the thesis's order:
+
+    - 0: Up (row - 1)
+    - 1: Down (row + 1)
+    - 2: Left (column - 1)
+    - 3: Right (column + 1)
+
+    Python ints, NumPy integers and 0-d integer arrays are accepted; any other action raises
+    ``ValueError``, and ``step`` before ``reset`` raises ``RuntimeError``. A move off the grid
+    leaves the agent where it is and counts as entering its own cell. A move into an obstacle
+    sets ``info["hit_obstacle"]``; under ``"v1"`` the agent stays where it is, under
+    ``"thesis"`` it moves onto the obstacle cell, which stays an obstacle.
+
+    ## Observation Space
+    A ``Dict``:
+
+    - ``"grid"``: ``Box(0, 3, (n_rows, n_cols), int8)``, the grid codes (rescued survivors'
+      cells read 0).
+    - ``"agent"``: ``Box([0, 0], [n_rows - 1, n_cols - 1], (2,), int64)``, the agent's
+      (row, column).
+    - ``"battery"``: ``Box(0, battery_cap, (1,), int64)``, the battery after the last step.
+      ``battery_cap`` (``EnvConfig.battery_cap``) is ``max_battery`` under ``"v1"``; under
+      ``"thesis"``, where charging has no cap, it is ``max_battery + 3 * max_steps``, or
+      ``2**31 - 1`` with ``max_steps=None``.
+
+    The observation holds the whole state but the steps taken (``steps_taken``,
+    ``info["steps"]``), which matter only through the step limit. Views for other learners
+    are the wrappers of ``dzenv.wrappers`` (``FlatObservation``, ``SymbolicObservation``,
+    ``StateKeyObservation``, ``EgocentricObservation``); ``dzenv.make(view=...)`` applies one.
+
+    ## Starting State
+    Every episode starts with a full battery (``max_battery``) and 0 steps taken. The layout:
+
+    - ``layout`` given: that map's grid and agent cell, in every episode.
+    - ``start="random"`` (default): ``sample_layout`` draws distinct cells uniformly from
+      ``self.np_random`` (a partial Fisher-Yates shuffle): the obstacles first, then the
+      survivors, then the chargers, then the agent's start on one of the cells left over.
+      ``reset(seed=s)`` gives the layout of ``sample_layout(np.random.default_rng(s), ...)``;
+      a ``reset()`` without a seed continues the stream.
+    - ``start="corner"``: the agent starts in the top-left cell (0, 0) and the elements are
+      drawn uniformly from the other cells.
+
+    Sampled layouts are not checked for reachability: under ``"v1"`` obstacles can wall
+    survivors off from the agent, which at the default sizes caps the rescue rate of any
+    policy at about 0.819 (``results/benchmarks/ceilings.md``, measured by
+    ``python -m benchmarks.ceilings``). Under ``"thesis"`` the agent walks through obstacles.
+
+    ## Rewards
+    A step's reward is a base reward for the kind of move, minus the low-battery penalty
+    ``max_battery - battery`` (the battery after the step):
+
+    - moving into an obstacle: ``reward_obstacle`` (default -3);
+    - entering a survivor's cell, a rescue: ``reward_rescue`` (default +4);
+    - any other step, border bumps included: ``reward_move`` (default -2).
+
+    The battery after the step: +3 if the agent's cell after the move is a charger (so a
+    border bump while standing on a charger charges too, and under ``"v1"`` so does an
+    obstacle bump), -1 otherwise. Charging is capped at ``max_battery`` under ``"v1"`` and
+    uncapped under ``"thesis"``, where a battery above ``max_battery`` turns the penalty into
+    a bonus.
+    With ``max_battery=10``: a rescue from a full battery pays 4 - 1 = 3; stepping onto a
+    charger from a full battery pays -2 under ``"v1"`` and -2 + 3 = 1 under ``"thesis"``.
+
+    ## Episode End
+    - Termination: no survivor is left, or ``battery <= 0``.
+    - Truncation: ``steps >= max_steps``. The environment truncates on its own, so
+      ``DisasterZone-v0`` is registered without a ``TimeLimit`` wrapper; with
+      ``max_steps=None`` an episode is never truncated.
+
+    Both can be true on the same step. Stepping on after the end is not defined (the battery
+    can drop below 0): call ``reset``.
+
+    ## Information
+    ``reset`` and ``step`` return an ``info`` dict with:
+
+    - ``agent_pos``: the agent's (row, column), a tuple of ints;
+    - ``battery``: the battery, an int;
+    - ``survivors_left``: survivors not yet rescued;
+    - ``hit_obstacle``: whether this step moved into an obstacle (False after ``reset``);
+    - ``rescued``: whether this step rescued a survivor (False after ``reset``);
+    - ``steps``: steps taken since ``reset`` (also the ``steps_taken`` property).
+
+    ## Arguments
+    ```python
+    DisasterZoneEnv(size=4, n_obstacles=5, n_survivors=4, n_chargers=2, max_battery=20,
+                    max_steps=100, rules="v1", layout=None, reward_move=-2.0,
+                    reward_obstacle=-3.0, reward_rescue=4.0, start="random",
+                    render_mode=None)
+    ```
+    ``dzenv.EnvConfig`` checks them (available as ``self.config``); a bad value raises a
+    one-line ``ValueError`` naming it and what is allowed. Integer arguments take ints or
+    NumPy integers (stored as int), never bools or floats.
+
+    - ``size``: the side of the square grid, 2..32.
+    - ``n_obstacles`` (at least 0), ``n_survivors`` (at least 1), ``n_chargers`` (at least 0):
+      with the agent they need ``n_obstacles + n_survivors + n_chargers + 1 <= size * size``
+      cells.
+    - ``max_battery``: 1..10000, the battery at the start of every episode.
+    - ``max_steps``: 1..1000000, or ``None`` for no step limit.
+    - ``rules``: ``"v1"`` or ``"thesis"``.
+    - ``layout``: ``None`` or a map string, one line per row with single spaces between
+      cells, exactly one ``A`` and at least one ``S``. It fixes every episode's layout and
+      sets the grid's shape (not necessarily square) and the element counts, so ``size`` and
+      the counts are then ignored; it cannot be combined with ``start="corner"``.
+    - ``reward_move``, ``reward_obstacle``, ``reward_rescue``: finite numbers within +-1e6
+      (stored as floats).
+    - ``start``: ``"random"`` or ``"corner"``; applies to sampled layouts only.
+    - ``render_mode``: ``None``, ``"ansi"`` (the map in its symbols, ``A`` over the agent's
+      cell, then a battery and survivors line) or ``"rgb_array"`` (a ``uint8`` image).
+
+    ## Version History
+    - v0 (``DisasterZone-v0``): this project's first version, with two rule sets.
+      ``rules="thesis"`` computes what the thesis's step listing computes: the agent walks
+      onto obstacles and charging has no cap (the thesis had no step limit:
+      ``max_steps=None``). ``rules="v1"``, the default, follows the thesis's prose: obstacles
+      block and charging stops at ``max_battery``. Everything else is the same in both.
+
+    ## Example
+    >>> env = DisasterZoneEnv(layout="A S\n. C", max_battery=10)
+    >>> obs, info = env.reset(seed=0)
+    >>> obs["grid"].tolist(), obs["agent"].tolist(), obs["battery"].tolist()
+    ([[0, 2], [0, 3]], [0, 0], [10])
+    >>> obs, reward, terminated, truncated, info = env.step(3)  # Right, onto the survivor
+    >>> reward, terminated, truncated, info["rescued"], info["survivors_left"]
+    (3.0, True, False, True, 0)
+    >>> for rules in ("v1", "thesis"):  # Right, onto a charger, from a full battery
+    ...     env = DisasterZoneEnv(layout="A C\n. S", max_battery=10, rules=rules)
+    ...     _ = env.reset(seed=0)
+    ...     obs, reward, *_ = env.step(3)
+    ...     print(rules, int(obs["battery"][0]), reward)
+    v1 10 -2.0
+    thesis 13 1.0
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}

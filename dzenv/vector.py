@@ -112,7 +112,29 @@ def _step_all(actions, rngs, grids, rows, cols, batteries, steps, left, starts, 
 
 class DisasterZoneVecEnv(VecEnv):
     """``n_envs`` worlds of ``config`` on the egocentric view (``radius``, ``time_scalar``,
-    ``time_levels`` as ``EgocentricObservation``)."""
+    ``time_levels`` as ``EgocentricObservation``).
+
+    World ``i`` after ``seed(s)`` starts as ``DisasterZoneEnv().reset(seed=s + i)`` does, and
+    finished worlds reset themselves (SB3's auto-reset):
+
+    >>> import numpy as np
+    >>> from dzenv import DisasterZoneEnv, EgocentricObservation, EnvConfig
+    >>> venv = DisasterZoneVecEnv(EnvConfig(), n_envs=4)
+    >>> venv.seed(0)
+    [0, 1, 2, 3]
+    >>> obs = venv.reset()
+    >>> obs.shape  # 4 planes of 7x7, battery 0..20, battery / 20
+    (4, 218)
+    >>> single, _ = EgocentricObservation(DisasterZoneEnv()).reset(seed=2)
+    >>> bool(np.array_equal(obs[2], single))
+    True
+    >>> rng = np.random.default_rng(0)
+    >>> dones = np.zeros(4, dtype=bool)
+    >>> while not dones.any():
+    ...     obs, rewards, dones, infos = venv.step(rng.integers(0, 4, size=4))
+    >>> sorted(infos[int(np.flatnonzero(dones)[0])]["episode"])
+    ['battery_out', 'l', 'r', 'rescued', 'survivors', 't']
+    """
 
     def __init__(self, config: EnvConfig, n_envs: int, radius: int = 3,
                  time_scalar: bool = False, time_levels: int = 0, infos: str = "episode"):

@@ -38,6 +38,17 @@ def flat_encode(grid, agent_pos, battery, max_battery) -> np.ndarray:
 
 
 class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    r"""A ``float32`` vector for neural agents; see ``flat_encode`` for its layout.
+
+    >>> import dzenv
+    >>> env = FlatObservation(dzenv.DisasterZoneEnv(layout="A S\n. C", max_battery=10))
+    >>> obs, _ = env.reset(seed=0)
+    >>> obs.shape  # 4 cells x 4 codes, 4 agent cells, battery 0..10, battery / 10
+    (32,)
+    >>> obs[:16].reshape(4, 4).argmax(axis=1).tolist(), obs[16:20].tolist(), float(obs[-1])
+    ([0, 2, 0, 3], [1.0, 0.0, 0.0, 0.0], 1.0)
+    """
+
     def __init__(self, env: gym.Env):
         gym.utils.RecordConstructorArgs.__init__(self)
         super().__init__(env)
@@ -53,7 +64,24 @@ class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 
 
 class SymbolicObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """``MultiDiscrete`` features; ``feature_names`` and ``value_labels`` say what each means."""
+    r"""``MultiDiscrete`` features; ``feature_names`` and ``value_labels`` say what each means.
+
+    >>> import dzenv
+    >>> env = SymbolicObservation(dzenv.DisasterZoneEnv(layout="A S\n. C", max_battery=10))
+    >>> obs, _ = env.reset(seed=0)
+    >>> for name, labels, value in zip(env.feature_names, env.value_labels, obs):
+    ...     print(name, labels[value])
+    up wall
+    down empty
+    left wall
+    right survivor
+    here empty
+    survivor right
+    charger down
+    battery high
+    survivor_path right
+    charger_path down
+    """
 
     feature_names = FEATURE_NAMES
     value_labels = tuple(f.values for f in FEATURES)
@@ -70,9 +98,21 @@ class SymbolicObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArg
 
 
 class StateKeyObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """A ``Discrete`` packed key of (grid, agent cell, battery); see ``dzenv.keys``.
+    r"""A ``Discrete`` packed key of (grid, agent cell, battery); see ``dzenv.keys``.
 
     ``with_battery=False`` drops the battery from the key, as the thesis's Q-table did.
+
+    >>> import dzenv
+    >>> from dzenv.keys import unpack_key
+    >>> env = StateKeyObservation(dzenv.DisasterZoneEnv(layout="A S\n. C", max_battery=10))
+    >>> env.observation_space  # 4**4 grids x 4 agent cells x 11 batteries
+    Discrete(11264)
+    >>> key, _ = env.reset(seed=0)
+    >>> grid, row, col, battery = unpack_key(key, 2, 2, env.n_battery)
+    >>> grid.tolist(), int(row), int(col), int(battery)
+    ([[0, 2], [0, 3]], 0, 0, 10)
+    >>> StateKeyObservation(env.unwrapped, with_battery=False).observation_space
+    Discrete(1024)
     """
 
     def __init__(self, env: gym.Env, with_battery: bool = True):
@@ -190,10 +230,24 @@ def check_egocentric_args(radius, time_scalar, time_levels) -> None:
 
 
 class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """The agent-centred window (``radius`` 3: 7x7, the whole of a 4x4 grid from any cell).
+    r"""The agent-centred window (``radius`` 3: 7x7, the whole of a 4x4 grid from any cell).
 
     Time features (``time_scalar``, ``time_levels``) read ``env.unwrapped.steps_taken`` and
     are left out when the environment has no step limit. See ``egocentric_encode``.
+
+    >>> import dzenv
+    >>> base = dzenv.DisasterZoneEnv(layout="A S\n. C", max_battery=10, max_steps=20)
+    >>> env = EgocentricObservation(base, radius=1, time_scalar=True)
+    >>> obs, _ = env.reset(seed=0)
+    >>> obs.shape  # 4 planes of 3x3, battery 0..10, battery / 10, steps left / 20
+    (49,)
+    >>> obs[9:18].reshape(3, 3).astype(int).tolist()  # the survivor plane, agent in the centre
+    [[0, 0, 0], [0, 0, 1], [0, 0, 0]]
+    >>> obs[27:36].reshape(3, 3).astype(int).tolist()  # the off-grid plane
+    [[1, 1, 1], [1, 0, 0], [1, 0, 0]]
+    >>> obs, *_ = env.step(1)  # Down: one step of 20 taken
+    >>> round(float(obs[-1]), 2)
+    0.95
     """
 
     def __init__(self, env: gym.Env, radius: int = 3, time_scalar: bool = False,
