@@ -8,8 +8,10 @@ Two sources of rules:
   found as ``experience.extra["rer_rules"]`` or as the agent's ``rer_rules_`` attribute (the
   agent behind ``experience.teacher``).
 
-``mode="auto"`` uses the online rules when there are any, else replays. The algorithm, its
-parameters and how to read the rules: ``docs/rer.md``.
+``mode="auto"`` uses the online rules when there are any, else replays. The rules are put in
+decision-list order (``order``; by default greedily, by agreement with the agent), cut to
+``max_rules - 1`` and closed by a fitted default rule, so they always decide. The algorithm,
+its parameters and how to read the rules: ``docs/rer.md``.
 """
 
 from __future__ import annotations
@@ -17,27 +19,39 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from dzenv.features import FEATURES
+from dzenv.features import FEATURES, feature_codes
 from dzenv.world import ACTION_NAMES
-from extractors.base import Experience, Extractor
+from extractors.base import Experience, Extractor, check_int
 from extractors.rer_core import N_VALUES, LearnedRule, RERParams, RuleStore, td_positive
 from extractors.ruleset import Predicate, Rule, RuleSet
+from extractors.tree import fit_default
 
 MODES = ("auto", "offline", "online")
-ORDERS = ("ratio", "ig")
+ORDERS = ("ratio", "ig", "confidence", "greedy")
 _PARAM_NAMES = tuple(RERParams.__dataclass_fields__)
 
 
-def order_rules(rules: list[LearnedRule], order: str = "ratio") -> list[LearnedRule]:
+def order_rules(rules: list[LearnedRule], order: str = "ratio", support=None,
+                agree=None) -> list[LearnedRule]:
     """Decision-list order for the first-match policy. ``"ratio"``: success ratio
     (PM+1)/(PM+NM+2) first, the rule most often followed by a better-than-expected outcome;
-    ``"ig"``: IG against the action's match-all rule first. Ties go to the other key, then to
-    more specific rules, then to the store's slot order (stable sort)."""
+    ``"ig"``: IG against the action's match-all rule first; ``"confidence"`` (needs each rule's
+    ``support`` and ``agree`` counts on the states to explain): the smoothed agreement with the
+    agent (agree+1)/(support+2) first, then support, so rules that rarely fire or whose action
+    the agent seldom takes sink. Ties go to the other keys, then to more specific rules, then
+    to the store's slot order (stable sort)."""
     if order not in ORDERS:
         raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {order!r}")
     n_free = [sum(int(m) == (1 << int(n)) - 1 for m, n in zip(r.masks, N_VALUES, strict=True))
               for r in rules]
-    if order == "ratio":
+    if order == "greedy":
+        raise ValueError("order 'greedy' needs the states to explain: use greedy_order")
+    if order == "confidence":
+        if support is None or agree is None:
+            raise ValueError("order 'confidence' needs the rules' support and agree counts")
+        keys = [(-(g + 1) / (s + 2), -s, -r.ratio, f)
+                for r, s, g, f in zip(rules, support, agree, n_free, strict=True)]
+    elif order == "ratio":
         keys = [(-r.ratio, -r.ig, f) for r, f in zip(rules, n_free, strict=True)]
     else:
         keys = [(-r.ig, -r.ratio, f) for r, f in zip(rules, n_free, strict=True)]
@@ -71,12 +85,19 @@ def store_ruleset(store: RuleStore, n_rows: int, n_cols: int, max_battery: int, 
     learned = store.rules()
     if min_ig is not None:
         learned = [r for r in learned if r.ig >= min_ig]
-    learned = order_rules(learned, order)
     if codes is not None and len(learned):
         support, agree = rule_support(learned, codes, actions)
+        if order == "greedy":
+            pick = greedy_order(learned, support, agree, codes, actions)
+            learned = [learned[i] for i in pick]
+        else:
+            idx = {id(r): i for i, r in enumerate(learned)}
+            learned = order_rules(learned, order, support, agree)
+            pick = np.array([idx[id(r)] for r in learned], dtype=np.int64)
         rules = [to_rule(r, s, (g / s) if s else 0.0)
-                 for r, s, g in zip(learned, support, agree, strict=True)]
+                 for r, s, g in zip(learned, support[pick], agree[pick], strict=True)]
     else:
+        learned = order_rules(learned, "ratio" if order == "greedy" else order)
         rules = [to_rule(r, round(r.pm + r.nm), r.ratio) for r in learned]
     return RuleSet(rules, n_rows, n_cols, max_battery, meta=dict(meta or {}))
 
@@ -113,6 +134,58 @@ def rule_support(rules: list[LearnedRule], codes: np.ndarray, actions: np.ndarra
     masks = np.array([r.masks for r in rules], dtype=np.int64)
     acts = np.array([r.action for r in rules], dtype=np.int64)
     return _support(masks, acts, np.ascontiguousarray(codes[first]), counts, per_action)
+
+
+def greedy_order(rules: list[LearnedRule], support, agree, codes: np.ndarray,
+                 actions: np.ndarray, limit: int | None = None) -> np.ndarray:
+    """Indices of ``rules`` in a greedily built decision list: each step appends the rule that,
+    on the experience states no earlier rule decides, picks the agent's greedy action on the
+    most states beyond those where it picks another (right minus wrong), until no rule gains
+    or ``limit`` rules are placed; the rest follow in ``"confidence"`` order. A decision list
+    cut after k rules is then the best this greedy choice finds for k rules."""
+    base = order_rules(rules, "confidence", support, agree)
+    pos = {id(r): i for i, r in enumerate(rules)}
+    base_idx = np.array([pos[id(r)] for r in base], dtype=np.int64)
+    codes = np.asarray(codes, dtype=np.int64)
+    radix = np.concatenate([[1], np.cumprod(N_VALUES[:-1])]).astype(np.int64)
+    uniq, first, inverse = np.unique(codes @ radix, return_index=True, return_inverse=True)
+    rows = codes[first]
+    per_action = np.zeros((len(uniq), 4))
+    np.add.at(per_action, (inverse.ravel(), np.asarray(actions, dtype=np.int64)), 1.0)
+    margin = 2.0 * per_action - per_action.sum(axis=1, keepdims=True)  # right - wrong, per row
+    masks = np.array([rules[i].masks for i in base_idx], dtype=np.int64)
+    acts = np.array([rules[i].action for i in base_idx], dtype=np.int64)
+    fires = np.ones((len(base_idx), len(rows)), dtype=bool)
+    for d in range(rows.shape[1]):
+        fires &= ((masks[:, d][:, None] >> rows[:, d][None, :]) & 1).astype(bool)
+    gain = _margin_sums(fires, margin, acts)
+    placed = np.zeros(len(base_idx), dtype=bool)
+    out = []
+    n_max = len(base_idx) if limit is None else min(limit, len(base_idx))
+    while len(out) < n_max:
+        g = np.where(placed, -np.inf, gain)
+        k = int(np.argmax(g))  # ties: the earlier rule in confidence order
+        if not g[k] > 0:
+            break
+        out.append(k)
+        placed[k] = True
+        newly = np.flatnonzero(fires[k])
+        if len(newly):
+            gain -= _margin_sums(fires[:, newly], margin[newly], acts)
+            fires[:, newly] = False
+    rest = [k for k in range(len(base_idx)) if not placed[k]]
+    return base_idx[np.array(out + rest, dtype=np.int64)]
+
+
+def _margin_sums(fires: np.ndarray, margin: np.ndarray, acts: np.ndarray) -> np.ndarray:
+    """Per rule r: the sum of ``margin[u, acts[r]]`` over the rows u it fires on, in blocks of
+    rules so that the float table stays small (thousands of rules x a Q-table's rows)."""
+    out = np.zeros(len(acts))
+    step = max(1, (1 << 22) // max(margin.shape[0], 1))
+    for lo in range(0, len(acts), step):
+        block = slice(lo, lo + step)
+        out[block] = (fires[block] * margin[:, acts[block]].T).sum(axis=1)
+    return out
 
 
 def online_rules(experience: Experience) -> RuleSet | None:
@@ -155,18 +228,28 @@ class RERExtractor(Extractor):
     """Sun's RER rules over the named symbolic features; see ``docs/rer.md``."""
 
     name = "rer"
+    # RERParams holds the spec's thresholds (t_gen 4, t_shrink 1). With them a rule's IG
+    # against its action's match-all rule, at most -log2 of that action's positive share (about
+    # 3.2 bits here), never reaches t_gen: rules stay exact and cover a sixth of unseen states.
+    # The extractor's defaults generalise and build the decision list greedily from agreement
+    # with the agent (results/benchmarks/rer_generalisation.md has the sweep); the spec's are
+    # one setting away.
     defaults = {
         "mode": "auto",
         **RERParams().asdict(),
+        "t_gen": 1.0,
+        "t_shrink": 0.0,
         "max_transitions": 100_000,
-        "order": "ratio",
+        "order": "greedy",
         "min_ig": None,
+        "max_rules": None,
     }
 
     def _check_params(self) -> None:
         self._check()
 
     def _check(self) -> RERParams:
+        check_int("max_rules", self.max_rules, 1, none_ok=True)
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {self.mode!r}")
         if self.order not in ORDERS:
@@ -189,7 +272,7 @@ class RERExtractor(Extractor):
                              "experience has none: use mode 'offline' or 'auto'")
         meta = {"extractor": self.name, "params": self.get_params()}
         if found is not None:
-            self.rules_ = self._rescore(found, experience, meta)
+            self.rules_ = self._finish(self._rescore(found, experience, meta), experience)
             return self
         codes, actions, positive, ends = replay_arrays(experience, params, self.max_transitions)
         store = RuleStore(params)
@@ -197,15 +280,27 @@ class RERExtractor(Extractor):
         self.store_ = store
         meta.update(mode="offline", n_transitions=int(len(actions)),
                     positive_share=float(positive.mean()), order=self.order)
-        self.rules_ = store_ruleset(store, cfg.n_rows, cfg.n_cols, cfg.max_battery,
-                                    order=self.order, min_ig=self.min_ig,
-                                    codes=experience.symbolic, actions=experience.actions,
-                                    meta=meta)
+        self.rules_ = self._finish(
+            store_ruleset(store, cfg.n_rows, cfg.n_cols, cfg.max_battery, order=self.order,
+                          min_ig=self.min_ig, codes=experience.symbolic,
+                          actions=experience.actions, meta=meta), experience)
         return self
+
+    def _finish(self, ordered: RuleSet, experience: Experience) -> RuleSet:
+        """The first ``max_rules - 1`` rules of the decision list, then the default rule: the
+        agent's most frequent greedy action on the experience states none of them covers."""
+        body = ordered.body
+        n_learned = len(body)
+        if self.max_rules is not None:
+            body = body[:self.max_rules - 1]
+        meta = {**ordered.meta, "n_learned_rules": n_learned}
+        kept = RuleSet(body, ordered.n_rows, ordered.n_cols, ordered.max_battery, meta=meta)
+        return fit_default(kept, experience.states, feature_codes(experience.symbolic),
+                           np.asarray(experience.actions, dtype=np.int64))
 
     def _rescore(self, found: RuleSet, experience: Experience, meta: dict) -> RuleSet:
         """The online rules, with support and confidence measured on this experience."""
-        rules = [r for r in found.rules
+        rules = [r for r in found.body
                  if self.min_ig is None or r.stats.get("IG", np.inf) >= self.min_ig]
         learned = [_learned_of(r) for r in rules]
         if learned:
@@ -215,8 +310,19 @@ class RERExtractor(Extractor):
         out = [Rule(r.action, predicates=r.predicates, support=int(s),
                     confidence=(g / s) if s else 0.0, stats=dict(r.stats))
                for r, s, g in zip(rules, support, agree, strict=True)]
-        meta.update(mode="online", order=found.meta.get("order", "ratio"),
-                    learned_meta=found.meta)
+        order = found.meta.get("order", "ratio")
+        if self.order in ("confidence", "greedy") and learned:
+            # The agent's own order ranks by its success ratios; re-rank by agreement here.
+            if self.order == "greedy":
+                pick = greedy_order(learned, support, agree, experience.symbolic,
+                                    experience.actions)
+            else:
+                ranked = order_rules(learned, "confidence", support, agree)
+                pos = {id(r): i for i, r in enumerate(learned)}
+                pick = [pos[id(r)] for r in ranked]
+            out = [out[i] for i in pick]
+            order = self.order
+        meta.update(mode="online", order=order, learned_meta=found.meta)
         return RuleSet(out, found.n_rows, found.n_cols, found.max_battery, meta=meta)
 
 
@@ -243,5 +349,9 @@ def rule_line(rule: Rule) -> str:
 
 
 def to_text(ruleset: RuleSet) -> str:
-    """One line per rule in decision-list order, with RER's statistics."""
-    return "".join(rule_line(r) + "\n" for r in ruleset.rules)
+    """One line per rule in decision-list order, with RER's statistics; the default rule
+    reads ``IF TRUE THEN a  (default)``."""
+    lines = [rule_line(r) for r in ruleset.body]
+    if ruleset.default is not None:
+        lines.append(f"IF TRUE THEN {ACTION_NAMES[ruleset.default.action]}  (default)")
+    return "".join(line + "\n" for line in lines)

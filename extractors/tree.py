@@ -3,7 +3,9 @@
 Each feature is one-hot encoded (a column per value), so every split reads ``feature = value``
 or its negation and a root-to-leaf path becomes predicates ``feature in {values}``; ordinal codes
 would split ``survivor <= 2.5``, grouping directions by their arbitrary numbering. One rule per
-leaf; the leaves partition the feature space, so the rules never overlap and always cover.
+leaf; the leaves partition the feature space, so the largest leaf can become the fitted default
+rule (``IF TRUE``) at the end of the list without changing a single decision: the rule count is
+the leaf count, and the rules always decide.
 
 Identical feature rows are fitted once with their count as ``sample_weight`` (an exact
 equivalent for CART), so millions of Q-table states cost what a few thousand rows cost.
@@ -21,13 +23,14 @@ from dzenv.features import FEATURE_SIZES as _SIZES
 from dzenv.features import FEATURES, decode_codes, feature_codes
 from extractors.base import Experience, Extractor, check_choice, check_int, check_number
 from extractors.experience import rollout, training_seeds
-from extractors.ruleset import Predicate, Rule, RuleSet
+from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 
 _OFFSETS = np.concatenate([[0], np.cumsum(_SIZES)[:-1]])
 N_COLUMNS = int(_SIZES.sum())
 COLUMNS = tuple((j, v) for j, f in enumerate(FEATURES) for v in range(len(f.values)))
 VIPER_OFFSET = 10_000       # VIPER's rollout layouts sit after collect_experience's
 VIPER_EVAL_OFFSET = 90_000  # and the layouts that pick the best iteration after those
+_NO_SPLIT = 1.0             # a min_impurity_decrease above any Gini decrease: one leaf
 
 
 def one_hot(features: np.ndarray) -> np.ndarray:
@@ -44,6 +47,21 @@ def _aggregate(codes: np.ndarray, labels: np.ndarray, weights: np.ndarray):
     inv = inv.ravel()
     return (pairs // 4, pairs % 4, np.bincount(inv, weights=weights),
             np.bincount(inv).astype(np.float64))
+
+
+def fit_default(body: RuleSet, states: StateBatch, codes: np.ndarray, labels: np.ndarray,
+                weights: np.ndarray | None = None) -> RuleSet:
+    """``with_default`` for predicate rules, on one state per distinct (feature row, label):
+    predicate rules read the features alone, so this is exact, and a Q-table of millions of
+    states costs what a few thousand rows cost. The default's support counts states."""
+    w = np.ones(len(codes)) if weights is None else np.asarray(weights, dtype=np.float64)
+    pairs, first, inv = np.unique(np.asarray(codes, dtype=np.int64) * 4 + labels,
+                                  return_index=True, return_inverse=True)
+    inv = inv.ravel()
+    out = with_default(body, states[first], pairs % 4, np.bincount(inv, weights=w))
+    free = out.decided_by_default(states[first])
+    out.default.support = int(np.bincount(inv, minlength=len(pairs))[free].sum())
+    return out
 
 
 def leaf_predicates(tree: DecisionTreeClassifier) -> dict[int, tuple[Predicate, ...]]:
@@ -68,17 +86,25 @@ def leaf_predicates(tree: DecisionTreeClassifier) -> dict[int, tuple[Predicate, 
 
 
 class TreeExtractor(Extractor):
-    """Parameters: ``max_depth`` (None), ``max_leaf_nodes`` (32), ``ccp_alpha`` (0.0),
-    ``min_weight_fraction_leaf`` (0.0), ``random_state`` (0); ``viper`` (False) with
-    ``viper_iterations`` (5), ``viper_episodes`` (20 rollouts per iteration) and
-    ``viper_eval_episodes`` (10 training layouts to pick the best iteration)."""
+    """Parameters: ``max_rules`` (None: ``max_leaf_nodes`` decides; set, it replaces
+    ``max_leaf_nodes``: rules = leaves, the default rule included), ``weighting`` ("count":
+    every state weighs 1; "gap": each state weighs the agent's gap max - min of its action
+    values, as VIPER weighs, so near-ties hardly count; VIPER always uses the gap),
+    ``max_depth`` (None),
+    ``max_leaf_nodes`` (32), ``ccp_alpha`` (0.0), ``min_weight_fraction_leaf`` (0.0),
+    ``random_state`` (0); ``viper`` (False) with ``viper_iterations`` (5), ``viper_episodes``
+    (20 rollouts per iteration) and ``viper_eval_episodes`` (50 layouts, none of the
+    rollouts', to pick the best iteration)."""
 
     name = "tree"
-    defaults = {"max_depth": None, "max_leaf_nodes": 32, "ccp_alpha": 0.0,
-                "min_weight_fraction_leaf": 0.0, "random_state": 0, "viper": False,
-                "viper_iterations": 5, "viper_episodes": 20, "viper_eval_episodes": 10}
+    defaults = {"max_rules": None, "weighting": "count", "max_depth": None,
+                "max_leaf_nodes": 32, "ccp_alpha": 0.0, "min_weight_fraction_leaf": 0.0,
+                "random_state": 0, "viper": False,
+                "viper_iterations": 5, "viper_episodes": 20, "viper_eval_episodes": 50}
 
     def _check_params(self) -> None:
+        check_int("max_rules", self.max_rules, 1, none_ok=True)
+        check_choice("weighting", self.weighting, ("count", "gap"))
         check_int("max_depth", self.max_depth, 1, none_ok=True)
         check_int("max_leaf_nodes", self.max_leaf_nodes, 2, none_ok=True)
         check_number("ccp_alpha", self.ccp_alpha, 0.0)
@@ -87,10 +113,18 @@ class TreeExtractor(Extractor):
         check_choice("viper", self.viper, (True, False))
         for name in ("viper_iterations", "viper_episodes", "viper_eval_episodes"):
             check_int(name, getattr(self, name), 1)
+        room = VIPER_EVAL_OFFSET - VIPER_OFFSET
+        if self.viper_iterations * self.viper_episodes > room:
+            raise ValueError(f"viper_iterations * viper_episodes must be at most {room} (the "
+                             f"rollout layouts would reach the selection layouts), got "
+                             f"{self.viper_iterations * self.viper_episodes}")
 
     def _tree(self) -> DecisionTreeClassifier:
+        leaves = self.max_leaf_nodes if self.max_rules is None else self.max_rules
+        one_leaf = leaves == 1  # scikit-learn wants max_leaf_nodes >= 2: forbid every split
         return DecisionTreeClassifier(
-            max_depth=self.max_depth, max_leaf_nodes=self.max_leaf_nodes,
+            max_depth=self.max_depth, max_leaf_nodes=None if one_leaf else leaves,
+            min_impurity_decrease=_NO_SPLIT if one_leaf else 0.0,
             ccp_alpha=float(self.ccp_alpha),
             min_weight_fraction_leaf=float(self.min_weight_fraction_leaf),
             random_state=self.random_state)
@@ -104,20 +138,34 @@ class TreeExtractor(Extractor):
     def fit(self, experience: Experience) -> TreeExtractor:
         if len(experience.states) == 0:
             raise ValueError("the experience holds no states to fit a tree on")
+        states = experience.states
         codes = feature_codes(experience.symbolic)
         labels = np.asarray(experience.actions, dtype=np.int64)
-        history = []
+        weights = np.ones(len(codes))
+        if self.weighting == "gap":
+            q = np.asarray(experience.q_values, dtype=np.float64)
+            gap = q.max(axis=1) - q.min(axis=1)
+            weights = gap if gap.sum() > 0 else weights  # all ties: plain imitation
+        history: list = []
         if self.viper:
-            tree, codes, labels, history = self._viper(experience)
+            tree, states, codes, labels, weights, history = self._viper(experience)
         else:
-            tree = self._fit_tree(codes, labels, np.ones(len(codes)))
+            tree = self._fit_tree(codes, labels, weights)
         self.tree_ = tree
         rules = self._rules(tree, codes, labels)
         cfg = experience.env_config
-        self.rules_ = RuleSet(rules, cfg.n_rows, cfg.n_cols, cfg.max_battery, meta={
-            "extractor": self.name, "params": self.get_params(),
-            "n_leaves": int(tree.get_n_leaves()), "depth": int(tree.get_depth()),
-            "viper": history})
+        meta = {"extractor": self.name, "params": self.get_params(),
+                "n_leaves": int(tree.get_n_leaves()), "depth": int(tree.get_depth()),
+                "viper": history}
+        # The largest leaf becomes the default rule: the other leaves are the body, and the
+        # default, fitted on the states they leave (exactly that leaf's), takes its action.
+        body = RuleSet(rules[1:], cfg.n_rows, cfg.n_cols, cfg.max_battery, meta=meta)
+        out = fit_default(body, states, codes, labels, weights)
+        # A float tie between the leaf's weighted counts and the refit's could pick another
+        # action; the tree's own choice is the one that keeps every decision unchanged.
+        out.default.action = rules[0].action
+        out.default.stats["leaf"] = rules[0].stats["leaf"]
+        self.rules_ = out
         return self
 
     def _rules(self, tree, codes, labels) -> list[Rule]:
@@ -146,8 +194,15 @@ class TreeExtractor(Extractor):
 
     def _viper(self, experience: Experience):
         """Q-DAgger: roll out the current policy (the teacher first), label the visited states
-        with the teacher's greedy action, weight them by its Q-gap max - min, aggregate, refit;
-        keep the iteration whose tree earns the best mean return on training layouts."""
+        with the teacher's greedy action, weight them by its gap max - min of the action
+        values (VIPER's l(s); for a policy-gradient teacher whose ``action_values`` are logits,
+        such as PPO, max - min of the logits is exactly the gap between the log-probabilities
+        of its likeliest and least likely actions, the substitute Bastani et al. suggest),
+        aggregate, refit. Each tree is scored on ``viper_eval_episodes`` selection layouts that
+        no rollout of the dataset uses: the mean return of the tree's own play there, and its
+        plain and weighted fidelity on the teacher's states there. The kept iteration has the
+        best mean return; iterations within one standard error of it count as tied, and the
+        most faithful of those (weighted fidelity) wins."""
         mb = experience.env_config.max_battery
         teacher = experience.teacher
 
@@ -158,30 +213,48 @@ class TreeExtractor(Extractor):
         n_ep = int(self.viper_episodes)
         eval_seeds = training_seeds(experience.seed, int(self.viper_eval_episodes),
                                     VIPER_EVAL_OFFSET)
-        all_codes, all_labels, all_w = [], [], []
-        best = None
-        history = []
+        sel = rollout(experience.make_env, eval_seeds, teacher_policy).states
+        sel_q = np.asarray(teacher(sel), dtype=np.float64)
+        sel_label = np.argmax(sel_q, axis=1)
+        sel_w = sel_q.max(axis=1) - sel_q.min(axis=1)
+        all_states, all_labels, all_w = [], [], []
+        fits, history = [], []
         policy = teacher_policy
         for it in range(int(self.viper_iterations)):
             seeds = training_seeds(experience.seed, n_ep, VIPER_OFFSET + it * n_ep)
             ro = rollout(experience.make_env, seeds, policy, rng=rng)
             q = np.asarray(teacher(ro.states), dtype=np.float64)
-            all_codes.append(feature_codes(ro.states.symbolic(mb)))
+            all_states.append(ro.states)
             all_labels.append(np.argmax(q, axis=1).astype(np.int64))
             all_w.append(q.max(axis=1) - q.min(axis=1))
-            codes, labels = np.concatenate(all_codes), np.concatenate(all_labels)
+            states = StateBatch.concat(all_states)
+            codes, labels = feature_codes(states.symbolic(mb)), np.concatenate(all_labels)
             w = np.concatenate(all_w)
             # States where every action is worth the same teach nothing; if all are such, fall
             # back to plain imitation rather than fit on zero weight.
             w = w if w.sum() > 0 else np.ones_like(w)
             tree = self._fit_tree(codes, labels, w)
             policy = self._student_policy(tree, mb)
-            score = float(rollout(experience.make_env, eval_seeds, policy).returns.mean())
-            history.append({"iteration": it, "mean_return": score, "n_states": int(len(codes)),
-                            "n_leaves": int(tree.get_n_leaves())})
-            if best is None or score > best[0]:
-                best = (score, tree, codes, labels)
-        return best[1], best[2], best[3], history
+            played = rollout(experience.make_env, eval_seeds, policy)
+            agree = policy(sel) == sel_label
+            returns = played.returns
+            history.append({
+                "iteration": it, "mean_return": float(returns.mean()),
+                "se_return": float(returns.std(ddof=1) / np.sqrt(len(returns)))
+                if len(returns) > 1 else 0.0,
+                "rescue_rate": float((played.rescued / played.survivors).mean()),
+                "fidelity": float(agree.mean()),
+                "weighted_fidelity": float((agree * sel_w).sum() / sel_w.sum())
+                if sel_w.sum() > 0 else float(agree.mean()),
+                "n_states": int(len(codes)), "n_leaves": int(tree.get_n_leaves())})
+            fits.append((tree, states, codes, labels, w))
+        top = max(history, key=lambda h: h["mean_return"])
+        tied = [h for h in history if h["mean_return"] >= top["mean_return"] - top["se_return"]]
+        pick = max(tied, key=lambda h: (h["weighted_fidelity"], h["mean_return"],
+                                        -h["iteration"]))["iteration"]
+        for h in history:
+            h["chosen"] = h["iteration"] == pick
+        return (*fits[pick], history)
 
 
 class ViperExtractor(TreeExtractor):

@@ -46,8 +46,9 @@ def test_full_fidelity_on_a_policy_of_the_features(exp):
     rs = TreeExtractor(max_leaf_nodes=None).fit(exp).rules_
     assert all(not r.is_exact for r in rs.rules)
     held = heldout_states(agent, CFG, n_episodes=10, seed=0)
-    assert fidelity_coverage(rs, held, agent.predict(held)) == {
-        "fidelity": 1.0, "fidelity_all": 1.0, "coverage": 1.0}
+    fc = fidelity_coverage(rs, held, agent.predict(held))
+    assert (fc["fidelity"], fc["fidelity_all"]) == (1.0, 1.0)
+    assert (rs.predict(held) >= 0).all()
     assert sum(r.support for r in rs.rules) == len(exp.states)
     assert all(r.confidence == 1.0 for r in rs.rules)
     text = to_readable(rs)
@@ -103,3 +104,114 @@ def test_viper_keeps_the_best_iteration(exp):
     again = TreeExtractor(viper=True, max_leaf_nodes=None, viper_iterations=3,
                           viper_episodes=5, viper_eval_episodes=3).fit(exp)
     assert to_json(again.rules_) == to_json(est.rules_)
+
+
+class NoisyAgent(FeatureAgent):
+    """Action values that are a fixed pseudo-random function of the features: a policy that
+    needs many leaves, so size limits bind."""
+
+    name = "noisy-test"
+
+    def action_values(self, states):
+        f = states.symbolic(self.env_config.max_battery).astype(np.float64)
+        mix = f @ np.array([1.3, 2.9, 0.7, 4.1, 3.3, 1.9, 5.3, 2.3, 0.9, 3.7])
+        return np.stack([np.sin(mix * (k + 1.7)) for k in range(4)], axis=1)
+
+
+class LogitAgent(FeatureAgent):
+    """A policy-gradient-like teacher: its action values are logits."""
+
+    name = "logit-test"
+
+    def action_values(self, states):
+        return 4.0 * super().action_values(states) + NoisyAgent.action_values(self, states)
+
+
+@pytest.fixture(scope="module")
+def noisy_exp():
+    return collect_experience(NoisyAgent(CFG), CFG, n_episodes=20, seed=0)
+
+
+def _fresh_states():
+    return heldout_states(NoisyAgent(CFG), CFG, n_episodes=8, seed=3)
+
+
+VIPER_SMALL = {"viper_iterations": 3, "viper_episodes": 4, "viper_eval_episodes": 3}
+
+
+@pytest.mark.parametrize("params", [{"max_rules": 6}, {"viper": True, "max_rules": 6,
+                                                       **VIPER_SMALL}])
+def test_rules_end_with_a_default_and_always_decide(noisy_exp, params):
+    rs = TreeExtractor(**params).fit(noisy_exp).rules_
+    assert rs.rules[-1].is_default and rs.default is rs.rules[-1]
+    assert all(not r.is_default for r in rs.body)
+    held = _fresh_states()
+    assert (rs.predict(held) >= 0).all()
+    assert rs.default.support > 0 and 0 < rs.default.confidence <= 1
+
+
+@pytest.mark.parametrize("m", [1, 2, 5, 12])
+def test_max_rules_is_the_rule_count(noisy_exp, m):
+    rs = TreeExtractor(max_rules=m, max_leaf_nodes=3).fit(noisy_exp).rules_  # max_rules wins
+    assert len(rs) == m and rs.meta["n_leaves"] == m
+    assert sum(r.support for r in rs.rules) == len(noisy_exp.states)
+    viper = TreeExtractor(viper=True, max_rules=m, **VIPER_SMALL).fit(noisy_exp).rules_
+    assert len(viper) == m
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True, "8"])
+def test_bad_max_rules(bad):
+    with pytest.raises(ValueError, match="max_rules must be an integer >= 1 or null"):
+        make_extractor("viper", max_rules=bad)
+    with pytest.raises(ValueError, match="max_rules"):
+        TreeExtractor(max_rules=bad)
+
+
+def test_viper_layout_budget_is_checked():
+    with pytest.raises(ValueError, match="viper_iterations \\* viper_episodes"):
+        TreeExtractor(viper=True, viper_iterations=100, viper_episodes=1000)
+
+
+def test_the_default_rule_keeps_the_trees_decisions(noisy_exp):
+    est = TreeExtractor(max_rules=16).fit(noisy_exp)
+    held = _fresh_states()
+    tree_says = est.tree_.predict(one_hot(held.symbolic(CFG.max_battery)))
+    assert (est.rules_.predict(held) == tree_says).all()
+    assert est.rules_.decided_by_default(held).any()
+    # The default rule stands for the largest leaf.
+    assert est.rules_.default.support == max(r.support for r in est.rules_.rules)
+
+
+def test_viper_with_logits_as_teacher_values(noisy_exp):
+    from dataclasses import replace
+
+    teacher = LogitAgent(CFG)
+    exp = replace(noisy_exp, teacher=teacher.action_values)
+    est = TreeExtractor(viper=True, max_rules=8, **VIPER_SMALL).fit(exp)
+    hist = est.rules_.meta["viper"]
+    assert len(hist) == 3 and sum(h["chosen"] for h in hist) == 1
+    for h in hist:
+        assert 0 <= h["fidelity"] <= 1 and 0 <= h["weighted_fidelity"] <= 1
+        assert 0 <= h["rescue_rate"] <= 1 and np.isfinite(h["mean_return"])
+    # Log-probabilities are the logits shifted by one constant per state: same gaps, so the
+    # same weights and the same rules.
+    def log_probs(states):
+        z = teacher.action_values(states)
+        return z - np.log(np.exp(z).sum(axis=1, keepdims=True))
+
+    again = TreeExtractor(viper=True, max_rules=8, **VIPER_SMALL).fit(
+        replace(noisy_exp, teacher=log_probs))
+    assert to_json(again.rules_) == to_json(est.rules_)
+
+
+def test_gap_weighting(noisy_exp):
+    plain = TreeExtractor(max_rules=8).fit(noisy_exp)
+    gap = TreeExtractor(max_rules=8, weighting="gap").fit(noisy_exp)
+    assert len(gap.rules_) == 8 and gap.rules_.rules[-1].is_default
+    held = _fresh_states()
+    # The default keeps the weighted tree's decisions too.
+    assert (gap.rules_.predict(held) ==
+            gap.tree_.predict(one_hot(held.symbolic(CFG.max_battery)))).all()
+    assert to_json(gap.rules_) != to_json(plain.rules_)
+    with pytest.raises(ValueError, match="weighting must be one of count, gap"):
+        TreeExtractor(weighting="visits")
