@@ -80,16 +80,18 @@ class KMeansExtractor(Extractor):
     ``full`` (False; True: ``KMeans`` on every point whatever their number, as the listing);
     ``generalise`` (predicate rules) with ``min_share``; ``max_rules`` (None; the one size
     knob every built-in extractor shares: at most that many rules, the default rule included,
-    i.e. ``n_clusters = max_rules - 1`` when set); ``default_rule`` (True: end with a default
-    rule fitted on the experience states no cluster rule covers, so the rules decide
-    everywhere; False keeps the thesis's bare cluster rules, as the thesis-listing preset does).
+    i.e. ``n_clusters = max_rules - 1`` when set); ``default_rule`` ("auto": True unless
+    ``full``; True ends the rules with a default rule fitted on the experience states no
+    cluster rule covers, so the rules decide everywhere; False keeps the thesis's bare cluster
+    rules, which ``full=True``, the listing's method, also implies by default).
     """
 
     name = "kmeans"
     defaults = {"n_clusters": 20, "n_init": 10, "random_state": 0, "normalise": "minmax",
                 "duplicates": "mean", "minibatch_threshold": 200_000, "fit_sample": 200_000,
                 "batch_size": 8192, "full": False,
-                "generalise": False, "min_share": 0.9, "max_rules": None, "default_rule": True}
+                "generalise": False, "min_share": 0.9, "max_rules": None,
+                "default_rule": "auto"}
 
     def _check_params(self) -> None:
         check_int("n_clusters", self.n_clusters, 1)
@@ -102,14 +104,17 @@ class KMeansExtractor(Extractor):
         check_choice("generalise", self.generalise, (True, False))
         check_choice("full", getattr(self, "full", False), (True, False))
         check_number("min_share", self.min_share, 0.0, 1.0, open_low=True)
-        check_int("max_rules", self.max_rules, 2 if self.default_rule else 1, none_ok=True)
-        check_choice("default_rule", self.default_rule, (True, False))
+        check_choice("default_rule", self.default_rule, ("auto", True, False))
+        check_int("max_rules", self.max_rules, 2 if self._with_default() else 1, none_ok=True)
+
+    def _with_default(self) -> bool:
+        return (not self.full) if self.default_rule == "auto" else bool(self.default_rule)
 
     def _k(self) -> int:
         """The clusters asked for: ``n_clusters``, or what ``max_rules`` leaves room for."""
         if self.max_rules is None:
             return int(self.n_clusters)
-        return int(self.max_rules) - (1 if self.default_rule else 0)
+        return int(self.max_rules) - (1 if self._with_default() else 0)
 
     def fit(self, experience: Experience) -> KMeansExtractor:
         if self.duplicates not in DUPLICATES:
@@ -162,7 +167,7 @@ class KMeansExtractor(Extractor):
         self.rules_ = RuleSet(rules, cfg.n_rows, cfg.n_cols, cfg.max_battery, meta={
             "extractor": self.name, "params": self.get_params(), "algorithm": algorithm,
             "inertia": float(inertia), "n_points": int(len(x))})
-        if self.default_rule:
+        if self._with_default():
             self.rules_ = with_default(self.rules_, experience.states, experience.actions)
         return self
 

@@ -97,7 +97,7 @@ def test_full_option_clusters_every_point_with_kmeans():
     assert rules.meta["algorithm"] == "KMeans" and rules.meta["params"]["full"] is True
     assert [(r.action, r.states.tolist(), r.stats) for r in rules.body] == \
         [(r.action, r.states.tolist(), r.stats) for r in default.body]
-    assert rules.default.action == default.default.action
+    assert rules.default is None and default.default is not None  # the listing's bare rules
     with pytest.raises(ValueError, match="full must be one of true, false"):
         KMeansExtractor(full="yes").fit(exp)
 
@@ -151,3 +151,7 @@ def test_max_rules_bounds_the_rules_and_the_default_can_be_left_out():
         KMeansExtractor(max_rules=1)
     with pytest.raises(ValueError, match="default_rule"):
         KMeansExtractor(default_rule="no")
+    # The listing's full KMeans keeps its bare cluster rules unless asked for a default.
+    assert KMeansExtractor(n_clusters=2, full=True).fit(exp).rules_.default is None
+    assert KMeansExtractor(n_clusters=2, full=True,
+                           default_rule=True).fit(exp).rules_.default is not None
