@@ -52,7 +52,22 @@ def band_label(n: int) -> str:
     return f"min-max over {n} seeds" if n > 1 else "1 seed"
 
 
-def learning_curves(out: Path, cells: list[Cell], path: Path) -> Path | None:
+def reference_levels(summary: pd.DataFrame | None) -> dict[str, float]:
+    """Held-out mean return of the floor (``random``) and the ceiling (``oracle``), where the
+    study has them: the lines every learning curve is read against."""
+    if summary is None or summary.empty or "agent_mean_return" not in summary:
+        return {}
+    ok = summary[summary["status"] == "ok"] if "status" in summary else summary
+    levels = {}
+    for agent, label in (("oracle", "oracle (ceiling)"), ("random", "random (floor)")):
+        values = ok.loc[ok["agent"] == agent, "agent_mean_return"].dropna()
+        if len(values):
+            levels[label] = float(values.mean())
+    return levels
+
+
+def learning_curves(out: Path, cells: list[Cell], path: Path,
+                    summary: pd.DataFrame | None = None) -> Path | None:
     groups: dict[tuple[str, str], list[np.ndarray]] = {}
     x_for: dict[tuple[str, str], np.ndarray] = {}
     for preset, agent, seed in sorted({(c.preset, c.agent, c.seed) for c in cells}):
@@ -77,11 +92,19 @@ def learning_curves(out: Path, cells: list[Cell], path: Path) -> Path | None:
     n_rows = -(-n // n_cols)
     fig, axes = plt.subplots(n_rows, n_cols, figsize=(max(6.0, 3.8 * n_cols), 3.2 * n_rows + 0.6),
                              squeeze=False)
+    levels = reference_levels(summary)
+    styles = {"oracle (ceiling)": ("#2ca02c", "--"), "random (floor)": ("#d62728", ":")}
     for ax, (key, curves) in zip(axes.flat, groups.items(), strict=False):
         mean, low, high = curve_band(curves)
         x = x_for[key][:len(mean)] + 1
-        ax.plot(x, mean, lw=1.5, color="#1f77b4")
+        ax.plot(x, mean, lw=1.5, color="#1f77b4", label="training episodes")
         ax.fill_between(x, low, high, alpha=0.25, lw=0, color="#1f77b4")
+        for label, level in levels.items():
+            colour, style = styles[label]
+            ax.axhline(level, color=colour, linestyle=style, lw=1.2,
+                       label=f"{label}, held-out: {level:.0f}")
+        if levels:
+            ax.legend(fontsize=6.5, loc="lower right")
         ax.set_title(f"{key[1]} ({band_label(len(curves))})", fontsize=9)
         ax.set_xlabel("episode")
         ax.set_ylabel("return (moving mean)")
@@ -194,7 +217,8 @@ def make_all(out: Path, summary: pd.DataFrame, cells: list[Cell]) -> dict[str, P
     folder = out / "plots"
     folder.mkdir(exist_ok=True)
     made = {
-        "learning_curves": learning_curves(out, cells, folder / "learning_curves.png"),
+        "learning_curves": learning_curves(out, cells, folder / "learning_curves.png",
+                                           summary),
         "validity": validity_bars(summary, folder / "validity.png"),
         "valid_heatmap": heatmap(summary, "valid_pct", folder / "heatmap_valid.png",
                                  "Valid-rule rate (%)"),

@@ -429,3 +429,18 @@ def test_plots_fit_and_keep_25_pairs_readable(tmp_path, monkeypatch):
         fig.tight_layout()
     assert _inside(fig)
     assert "1 seed" in fig.axes[0].get_title()
+
+
+def test_learning_curves_draw_the_floor_and_the_ceiling():
+    import pandas as pd
+
+    from benchmarks.plots import reference_levels
+
+    summary = pd.DataFrame({"agent": ["oracle", "oracle", "random", "qtable"],
+                            "status": ["ok", "ok", "ok", "ok"],
+                            "agent_mean_return": [-80.0, -90.0, -350.0, -120.0]})
+    assert reference_levels(summary) == {"oracle (ceiling)": -85.0, "random (floor)": -350.0}
+    failed = summary.assign(status=["ok", "failed", "failed", "ok"])
+    assert reference_levels(failed) == {"oracle (ceiling)": -80.0}
+    assert reference_levels(None) == {}
+    assert reference_levels(summary[summary.agent == "qtable"]) == {}
