@@ -160,13 +160,9 @@ def env_defaults() -> dict:
 
 
 def _library_defaults() -> dict[str, dict]:
-    try:
-        from extractors.experience import collect_experience
-        from extractors.validator import RuleValidator
-    except ModuleNotFoundError as exc:
-        raise HarnessError(f"this checkout lacks {exc.name}; the harness needs "
-                           "extractors.experience and extractors.validator"
-                           ) from exc
+    from extractors.experience import collect_experience
+    from extractors.validator import RuleValidator
+
     return {"experience": signature_defaults(collect_experience),
             "validator": signature_defaults(RuleValidator.__init__)}
 

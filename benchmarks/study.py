@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
-import inspect
 import json
 import os
 import shutil
@@ -430,10 +429,7 @@ def _run_cell(spec, name, ext, root, agent, experience, agent_eval, validator, t
     extraction_seconds = time.perf_counter() - t0
     ruleset = extractor.rules_
     t0 = time.perf_counter()
-    score_kwargs = {}
-    if "extraction_seconds" in inspect.signature(validator.score).parameters:
-        score_kwargs["extraction_seconds"] = extraction_seconds
-    record = dict(validator.score(ruleset, agent, experience, **score_kwargs))
+    record = dict(validator.score(ruleset, agent, experience, extraction_seconds))
     validation_seconds = time.perf_counter() - t0
 
     (tmp / "rules.json").write_text(formats.to_json(ruleset))
