@@ -78,7 +78,7 @@ def list_everything() -> str:
     from extractors import extractor_class
     from extractors.base import _entry_points
 
-    lines = ["agents:"]
+    lines = ["agents (entry points 'dzrules.agents', plugins included):"]
     for name in available_agents():
         cls = agent_class(name)
         lines.append(f"  {name:<10} budget in {cls.budget_unit}; parameters: "
