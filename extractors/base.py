@@ -113,6 +113,15 @@ class Extractor:
     rules_: RuleSet
 
 
+def importance(action_values: np.ndarray) -> np.ndarray:
+    """VIPER's l(s) for a greedy teacher: its best minus its worst action value. For PPO, whose
+    action values are logits, this is the gap in log-probability (softmax shifts every logit
+    by the same constant). States where every action is worth the same weigh nothing. Used by
+    the validator's weighted fidelity and by the tree's and VIPER's sample weights."""
+    q = np.asarray(action_values, dtype=np.float64).reshape(-1, 4)
+    return q.max(axis=1) - q.min(axis=1) if len(q) else np.empty(0)
+
+
 def check_int(name: str, value, low: int, none_ok: bool = False) -> None:
     """A ValueError unless ``value`` is an integer >= ``low`` (or None where allowed)."""
     if value is None and none_ok:

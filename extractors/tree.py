@@ -21,7 +21,14 @@ from sklearn.tree import DecisionTreeClassifier
 from dzenv.batch import StateBatch
 from dzenv.features import FEATURE_SIZES as _SIZES
 from dzenv.features import FEATURES, decode_codes, feature_codes
-from extractors.base import Experience, Extractor, check_choice, check_int, check_number
+from extractors.base import (
+    Experience,
+    Extractor,
+    check_choice,
+    check_int,
+    check_number,
+    importance,
+)
 from extractors.experience import rollout, training_seeds
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 
@@ -144,7 +151,7 @@ class TreeExtractor(Extractor):
         weights = np.ones(len(codes))
         if self.weighting == "gap":
             q = np.asarray(experience.q_values, dtype=np.float64)
-            gap = q.max(axis=1) - q.min(axis=1)
+            gap = importance(q)
             weights = gap if gap.sum() > 0 else weights  # all ties: plain imitation
         history: list = []
         if self.viper:
@@ -216,7 +223,7 @@ class TreeExtractor(Extractor):
         sel = rollout(experience.make_env, eval_seeds, teacher_policy).states
         sel_q = np.asarray(teacher(sel), dtype=np.float64)
         sel_label = np.argmax(sel_q, axis=1)
-        sel_w = sel_q.max(axis=1) - sel_q.min(axis=1)
+        sel_w = importance(sel_q)
         all_states, all_labels, all_w = [], [], []
         fits, history = [], []
         policy = teacher_policy
@@ -226,7 +233,7 @@ class TreeExtractor(Extractor):
             q = np.asarray(teacher(ro.states), dtype=np.float64)
             all_states.append(ro.states)
             all_labels.append(np.argmax(q, axis=1).astype(np.int64))
-            all_w.append(q.max(axis=1) - q.min(axis=1))
+            all_w.append(importance(q))
             states = StateBatch.concat(all_states)
             codes, labels = feature_codes(states.symbolic(mb)), np.concatenate(all_labels)
             w = np.concatenate(all_w)

@@ -27,6 +27,7 @@ from dzenv.evaluate import eval_seed, evaluate_agent, evaluate_policy
 from dzenv.keys import unpack_key
 from dzenv.rollout import episode_cap
 from dzenv.world import DEFAULT_REWARDS, step_world
+from extractors.base import importance
 from extractors.experience import rollout
 from extractors.formats import text_lines
 from extractors.ruleset import NO_RULE, RuleSet, state_keys
@@ -171,14 +172,6 @@ def largest_rule(ruleset: RuleSet, states: StateBatch | None = None) -> dict:
     top = int(np.argmax(counts))
     return {"largest_rule_share": float(counts[top] / counts.sum()),
             "largest_rule_action": float(ruleset.rules[top].action)}
-
-
-def importance(action_values: np.ndarray) -> np.ndarray:
-    """VIPER's l(s) for a greedy teacher: its best minus its worst action value. For PPO, whose
-    action values are logits, this is the gap in log-probability (softmax shifts every logit
-    by the same constant). States where every action is worth the same weigh nothing."""
-    q = np.asarray(action_values, dtype=np.float64).reshape(-1, 4)
-    return q.max(axis=1) - q.min(axis=1) if len(q) else np.empty(0)
 
 
 def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.ndarray,
