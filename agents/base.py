@@ -24,6 +24,7 @@ import pandas as pd
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from extractors.base import PluginLoadError  # one error for every failing plugin
+from extractors.formats import atomic_path
 
 CURVE_COLUMNS = ("episode", "return", "rescued", "steps", "battery_out")
 AGENT_FORMAT = "dzrules-agent"
@@ -103,9 +104,8 @@ class Agent(ABC):
             "env": self.env_config.kwargs(),
         }
         self._save_state(folder)
-        tmp = folder / "agent.json.tmp"
-        tmp.write_text(json.dumps(meta, indent=2))
-        tmp.replace(folder / "agent.json")
+        with atomic_path(folder / "agent.json") as tmp:
+            tmp.write_text(json.dumps(meta, indent=2))
 
     def _save_state(self, folder: Path) -> None:  # noqa: B027 (optional hook, no-op default)
         """Write learnt state (npz, safetensors-like weights); subclasses override."""

@@ -33,6 +33,7 @@ from dzenv.features import (
 )
 from dzenv.keys import key_space_size, pack_key
 from dzenv.layout import parse_map
+from extractors.formats import atomic_path
 
 FAITHFUL_MODES = ("auto", True, False)
 TOP_LEVELS = ("off", "stochastic", "weighted")
@@ -279,12 +280,10 @@ class QTableAgent(Agent):
         return np.array([cfg.n_rows, cfg.n_cols, self.n_battery], dtype=np.int64)
 
     def _save_state(self, folder: Path) -> None:
-        tmp = folder / (TABLE_FILE + ".tmp")
-        with open(tmp, "wb") as f:
+        with atomic_path(folder / TABLE_FILE) as tmp, open(tmp, "wb") as f:
             # ``view``: what the keys mean (a fixed-width string, loadable without pickle).
             np.savez(f, keys=self.table_keys(), values=self.table_q_values(),
                      shape=self._layout_meta(), view=np.array(self.view))
-        tmp.replace(folder / TABLE_FILE)
         if self.params["top_level"] != "off":
             from agents.two_level import save_top_level
 

@@ -39,6 +39,7 @@ from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
 from dzenv.wrappers import FlatObservation, check_egocentric_args, egocentric_states
+from extractors.formats import atomic_path
 
 WEIGHTS_FILE = "policy.pt"
 VIEWS = ("egocentric", "flat")
@@ -189,9 +190,8 @@ class SB3Agent(Agent):
         raise NotImplementedError
 
     def _save_state(self, folder: Path) -> None:
-        tmp = folder / (WEIGHTS_FILE + ".tmp")
-        torch.save(self.model.policy.state_dict(), tmp)
-        tmp.replace(folder / WEIGHTS_FILE)
+        with atomic_path(folder / WEIGHTS_FILE) as tmp:
+            torch.save(self.model.policy.state_dict(), tmp)
 
     def _load_state(self, folder: Path) -> None:
         path = folder / WEIGHTS_FILE

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ import pandas as pd
 
 from benchmarks.config import HarnessError, resolve
 from benchmarks.stats import bootstrap_ci
+from extractors.formats import atomic_path, atomic_write
 
 FIDELITY_GOAL = 0.95
 RESCUE_GOAL = 0.90
@@ -39,9 +39,7 @@ ROW_KEYS = ("valid_pct", "obstacle_pct", "static_pct", "fidelity", "fidelity_wei
 
 def _write_json(path: Path, obj) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=float))
-    tmp.replace(path)
+    atomic_write(path, [json.dumps(obj, indent=1, default=float)])
 
 
 def _row_path(out: Path, agent: str, extractor: str, seed: int, size: int) -> Path:
@@ -152,17 +150,14 @@ def plot_fronts(summary: pd.DataFrame, path: Path) -> Path:
                 ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, format="png", dpi=110)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
     return path
 
 
 def write_summary(rows: pd.DataFrame, out: Path, command: str) -> pd.DataFrame:
     summary = summarise(rows)
-    tmp = out / ".fronts.csv.tmp"
-    summary.to_csv(tmp, index=False)
-    tmp.replace(out / "fronts.csv")
+    atomic_write(out / "fronts.csv", [summary.to_csv(index=False)])
     plot_fronts(summary, out / "fronts.png")
     lines = [f"# Size-fidelity fronts\n\n`{command}`\n",
              "Per agent and extractor, mean over seeds (95% bootstrap interval in fronts.csv) "
@@ -196,9 +191,7 @@ def write_summary(rows: pd.DataFrame, out: Path, command: str) -> pd.DataFrame:
                      f"{r.rules_rescue_rate:.3f} | {r.agent_rescue_rate:.3f} | "
                      f"{r.rescue_share:.3f} | {r.valid_pct:.1f} | {r.rules_default_pct:.1f} | "
                      f"{r.n_seeds} |")
-    tmp = out / ".fronts.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(out / "fronts.md")
+    atomic_write(out / "fronts.md", ["\n".join(lines) + "\n"])
     return summary
 
 

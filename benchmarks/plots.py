@@ -14,6 +14,7 @@ import pandas as pd  # noqa: E402
 
 from benchmarks.report import MIN_SEEDS_FOR_CI  # noqa: E402
 from benchmarks.study import Cell, agent_relpath  # noqa: E402
+from extractors.formats import atomic_path  # noqa: E402
 
 MAX_POINTS = 400
 
@@ -206,10 +207,11 @@ _MARKERS = ["o", "s", "^", "D", "v", "P"]
 def _save(fig, path: Path, layout: bool = True) -> Path:
     if layout:
         fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+    finally:
+        plt.close(fig)
     return path
 
 

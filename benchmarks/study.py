@@ -33,6 +33,7 @@ from pathlib import Path
 import pandas as pd
 
 from benchmarks.config import HarnessError, StudyConfig, digest, flatten
+from extractors.formats import atomic_write
 
 STAGING = ".staging"
 
@@ -116,9 +117,7 @@ def read_json(path: Path):
 
 # --- atomic folders --------------------------------------------------------------------------
 def write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=_jsonable) + "\n")
-    os.replace(tmp, path)
+    atomic_write(path, [json.dumps(obj, indent=2, sort_keys=True, default=_jsonable) + "\n"])
 
 
 def _jsonable(value):
@@ -594,6 +593,4 @@ def run_study(config: StudyConfig, seeds: list[int], out: Path, executor, comman
 
 
 def write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write(path, [text])

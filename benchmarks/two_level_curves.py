@@ -21,6 +21,7 @@ from agents import make_agent
 from benchmarks.config import HarnessError, get_preset
 from benchmarks.plots import curve_band, plt, smooth_curve
 from dzenv.config import EnvConfig
+from extractors.formats import atomic_path
 
 MODES = ("off", "stochastic", "weighted")
 
@@ -89,9 +90,8 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     summary = summarise(curves)
     for name, frame in (("curves.csv", curves), ("summary.csv", summary)):
-        tmp = args.out / (name + ".tmp")
-        frame.to_csv(tmp, index=False)
-        tmp.replace(args.out / name)
+        with atomic_path(args.out / name) as tmp:
+            frame.to_csv(tmp, index=False)
     plot(curves, args.out / "two_level_curves.png")
     print(summary.to_string(index=False))
     return 0

@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import json
 import os
+import uuid
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -46,20 +48,27 @@ class RuleFormatError(ValueError):
 
 
 # --- atomic writes --------------------------------------------------------------------------
-def atomic_write(path: str | Path, chunks: Iterable[str]) -> Path:
-    """Write text chunks to ``path`` through a temporary file in the same folder, then rename,
-    so that readers never see half a file and a failure leaves the old file in place."""
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """The one way this project writes a file: the block writes a temporary sibling (unique
+    per process and call, so concurrent writers never share one), which replaces ``path`` when
+    the block succeeds and is removed when it fails. Readers never see half a file, and a
+    failure leaves the old file in place."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-            for chunk in chunks:
-                fh.write(chunk)
+        yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    finally:
         tmp.unlink(missing_ok=True)
-        raise
-    return path
+
+
+def atomic_write(path: str | Path, chunks: Iterable[str]) -> Path:
+    """Text chunks to ``path`` through ``atomic_path``."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        for chunk in chunks:
+            fh.write(chunk)
+    return Path(path)
 
 
 # --- thesis text: writing -------------------------------------------------------------------

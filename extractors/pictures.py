@@ -15,7 +15,7 @@ from pathlib import Path
 from dzenv.features import FEATURES
 from dzenv.keys import unpack_key
 from dzenv.world import ACTION_NAMES, CELL_SYMBOLS
-from extractors.formats import example_keys
+from extractors.formats import atomic_path, example_keys
 from extractors.ruleset import RuleSet
 
 # Cell values (dzenv.features.CELL_LABELS) and their colours.
@@ -132,12 +132,7 @@ def plot_rules(ruleset: RuleSet, path: str | Path, max_rules: int = 16,
              ha="center", va="bottom", fontsize=7, color="#444444")
     fig.tight_layout(rect=(0, 0.02, 1, 0.97))
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=110)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path
 

@@ -29,7 +29,7 @@ from dzenv.rollout import episode_cap
 from dzenv.world import DEFAULT_REWARDS, step_world
 from extractors.base import importance
 from extractors.experience import rollout
-from extractors.formats import text_lines
+from extractors.formats import atomic_path, text_lines
 from extractors.ruleset import NO_RULE, RuleSet, state_keys
 
 VALID, OBSTACLE, STATIC = 0, 1, 2
@@ -409,11 +409,6 @@ def plot_validity(records_or_triple, path: str | Path, labels: Sequence[str] | N
     ax.legend()
     fig.tight_layout()
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path

@@ -219,3 +219,19 @@ def test_readable_text():
     assert rule_text(Rule(0, states=[1])).startswith("IF state is one of 1 listed state THEN")
     assert text_lines(rs) == 3 + 6 + 2 * 3
     assert json.loads(to_json(rs))["rules"][2]["states"] == rs.rules[2].states.tolist()
+
+
+def test_atomic_path_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
+    from extractors.formats import atomic_path
+
+    target = tmp_path / "f.bin"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("killed mid-write")
+    assert target.read_bytes() == b"old" and sorted(tmp_path.iterdir()) == [target]
+    with atomic_path(target) as a, atomic_path(target) as b:
+        assert a != b  # two writers never share a temporary file
+        a.write_bytes(b"first")
+        b.write_bytes(b"second")
+    assert target.read_bytes() == b"first" and sorted(tmp_path.iterdir()) == [target]
