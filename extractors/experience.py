@@ -127,7 +127,9 @@ def collect_experience(agent: Teacher, env_config: EnvConfig, *, n_episodes: int
                "epsilon": float(epsilon),
                "max_episode_steps": episode_cap(env_config, max_episode_steps),
                "rollout_mean_return": float(ro.returns.mean())
-               if len(ro.returns) else float("nan")},
+               if len(ro.returns) else float("nan"),
+               # Rules the agent learnt itself (Sun's two-level agent), for rer's online mode.
+               "rer_rules": getattr(agent, "rer_rules_", None)},
     )
 
 

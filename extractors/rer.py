@@ -5,8 +5,8 @@ Two sources of rules:
 - offline: replay ``experience.transitions`` (in episode order, at most ``max_transitions``)
   and judge each step with the trained agent's Q-values (TD test of ``extractors.rer_core``);
 - online: take the rules a two-level agent (``agents.two_level``) learnt while it trained,
-  found as ``experience.extra["rer_rules"]`` or as the agent's ``rer_rules_`` attribute (the
-  agent behind ``experience.teacher``).
+  found as ``experience.extra["rer_rules"]`` (``collect_experience`` puts the agent's
+  ``rer_rules_`` there).
 
 ``mode="auto"`` uses the online rules when there are any, else replays. The rules are put in
 decision-list order (``order``; by default greedily, by agreement with the agent), cut to
@@ -191,9 +191,6 @@ def _margin_sums(fires: np.ndarray, margin: np.ndarray, acts: np.ndarray) -> np.
 def online_rules(experience: Experience) -> RuleSet | None:
     """The rules a two-level agent learnt, if the experience leads to any."""
     found = experience.extra.get("rer_rules")
-    if found is None:
-        agent = getattr(experience.teacher, "__self__", None)
-        found = getattr(agent, "rer_rules_", None)
     if found is None or isinstance(found, RuleSet):
         return found
     from extractors.formats import from_json  # a JSON document, e.g. read from a results file
