@@ -292,14 +292,19 @@ class OracleAgent(Agent):
     def action_values(self, states: StateBatch, steps_left=None) -> np.ndarray:
         """``float64[N, 4]``: the objective's value of each action, then optimal play, for the
         steps left (``steps_left``: None = from ``states.steps``, an int, or int[N])."""
+        return self._per_state(states, steps_left, 4, "q")
+
+    def _per_state(self, states: StateBatch, steps_left, width: int, ask: str) -> np.ndarray:
+        """The plan's method ``ask`` (``q`` or ``follow``) at every state, layout by layout (each
+        plan made once per batch), into ``float64[N, width]``."""
         cfg = self.env_config
         steps = self.steps_left(states, steps_left)
         batteries = np.clip(states.known_batteries(cfg.max_battery), 0, cfg.battery_cap)
-        out = np.empty((len(states), 4))
+        out = np.empty((len(states), width))
         for i in self._by_layout(states):
             plan, present = self._plan(states.grids[i])
             cell = int(states.rows[i]) * cfg.n_cols + int(states.cols[i])
-            out[i] = plan.q(cell, present, int(batteries[i]), int(steps[i]))
+            out[i] = getattr(plan, ask)(cell, present, int(batteries[i]), int(steps[i]))
         return out
 
     def act(self, states: StateBatch, steps_left=None) -> np.ndarray:
@@ -326,15 +331,7 @@ class OracleAgent(Agent):
     def outcome(self, states: StateBatch, steps_left=None) -> np.ndarray:
         """``float64[N, 3]``: (rescued, return, steps) of playing the plan greedily from each
         state, as ``predict`` plays it (the rescue count under either objective)."""
-        cfg = self.env_config
-        steps = self.steps_left(states, steps_left)
-        batteries = np.clip(states.known_batteries(cfg.max_battery), 0, cfg.battery_cap)
-        out = np.empty((len(states), 3))
-        for i in self._by_layout(states):
-            plan, present = self._plan(states.grids[i])
-            cell = int(states.rows[i]) * cfg.n_cols + int(states.cols[i])
-            out[i] = plan.follow(cell, present, int(batteries[i]), int(steps[i]))
-        return out
+        return self._per_state(states, steps_left, 3, "follow")
 
     def best_value(self, grid, pos, battery=None, steps_left=None) -> tuple[int, float]:
         """``(survivors rescued, return)`` of optimal play from a state (the return objective:

@@ -167,14 +167,14 @@ def write_summary(rows: pd.DataFrame, out: Path, command: str) -> pd.DataFrame:
              "do not count; *rescue share* is the rule policy's rescue rate (rules alone, the "
              "default rule deciding where no other rule fires) over the agent's own, on the "
              "same held-out episodes.\n",
-             "![fronts](fronts.png)\n",
-             f"## Smallest rule set reaching weighted fidelity {FIDELITY_GOAL}\n"]
-    for key, goal in (("fidelity_weighted", FIDELITY_GOAL), ("rescue_share", RESCUE_GOAL)):
-        if key == "rescue_share":
-            lines.append(f"\n## Smallest rule set reaching rescue {RESCUE_GOAL}x the agent's\n")
+             "![fronts](fronts.png)\n"]
+    for key, goal, heading in (
+            ("fidelity_weighted", FIDELITY_GOAL, f"weighted fidelity {FIDELITY_GOAL}"),
+            ("rescue_share", RESCUE_GOAL, f"rescue {RESCUE_GOAL}x the agent's")):
+        lines.append(f"## Smallest rule set reaching {heading}\n")
         best = smallest(summary, key, goal)
         if best.empty:
-            lines.append("None reaches it.\n")
+            lines.append("None reaches it.")
         else:
             lines.append("| agent | extractor | max_rules | rules | weighted fidelity | "
                          "rescue share | valid % |\n|---|---|---|---|---|---|---|")
@@ -182,7 +182,8 @@ def write_summary(rows: pd.DataFrame, out: Path, command: str) -> pd.DataFrame:
                 lines.append(f"| {r.agent} | {r.extractor} | {r.max_rules} | {r.n_rules:.1f} | "
                              f"{r.fidelity_weighted:.3f} | {r.rescue_share:.3f} | "
                              f"{r.valid_pct:.1f} |")
-    lines.append("\n## Every point\n\n| agent | extractor | max_rules | rules | fidelity | "
+        lines.append("")
+    lines.append("## Every point\n\n| agent | extractor | max_rules | rules | fidelity | "
                  "weighted fidelity | rules rescue | agent rescue | rescue share | valid % | "
                  "default % | seeds |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in summary.itertuples():

@@ -287,6 +287,8 @@ class RuleValidator:
         and the share the default rule made (``default_pct``)."""
         counts = [0, 0, 0]
         default = len(ruleset) - 1 if ruleset.default is not None else None
+        # Rule index -> action; index -1 (no rule) picks the trailing NO_RULE.
+        actions = np.array([r.action for r in ruleset.rules] + [NO_RULE], dtype=np.int64)
 
         def policy(states: StateBatch) -> np.ndarray:
             which = ruleset.which_rule(states)
@@ -294,7 +296,6 @@ class RuleValidator:
             counts[1] += len(which)
             if default is not None:
                 counts[2] += int((which == default).sum())
-            actions = np.array([r.action for r in ruleset.rules] + [NO_RULE], dtype=np.int64)
             return actions[which]
 
         fallback = agent.predict if self.fallback == "agent" else None

@@ -319,25 +319,24 @@ def test_validate_says_when_text_cannot_match_exact_states(tmp_path, capsys):
     from extractors.formats import to_json, write_thesis_text
     from extractors.ruleset import Rule, RuleSet, state_keys
 
+    def validate_one_state(grid) -> str:
+        """Write the four one-state rules of the agent at (0, 0) as text and JSON, validate the
+        text, and return what was printed."""
+        keys = state_keys(StateBatch(grids=grid, rows=np.array([0]), cols=np.array([0]),
+                                     batteries=np.array([8])))
+        rules = RuleSet([Rule(action=a, states=keys) for a in range(4)], 3, 3, 8)
+        write_thesis_text(rules, tmp_path / "rules.txt")
+        (tmp_path / "rules.json").write_text(to_json(rules))
+        assert validate([str(tmp_path / "rules.txt"), "--rules", "thesis"]) == 0
+        return capsys.readouterr().out
+
     grid = np.zeros((1, 3, 3), np.int8)
     grid[0, 0, 0], grid[0, 2, 2] = 1, 2  # the agent stands on an obstacle (thesis rules)
-    keys = state_keys(StateBatch(grids=grid, rows=np.array([0]), cols=np.array([0]),
-                                 batteries=np.array([8])))
-    rules = RuleSet([Rule(action=a, states=keys) for a in range(4)], 3, 3, 8)
-    write_thesis_text(rules, tmp_path / "rules.txt")
-    (tmp_path / "rules.json").write_text(to_json(rules))
-    assert validate([str(tmp_path / "rules.txt"), "--rules", "thesis"]) == 0
-    out = capsys.readouterr().out
+    out = validate_one_state(grid)
     assert "cannot match" in out and "under the agent" in out, out
     # Without an obstacle under the agent the two agree, and it says so.
     grid[0, 0, 0] = 0
-    keys = state_keys(StateBatch(grids=grid, rows=np.array([0]), cols=np.array([0]),
-                                 batteries=np.array([8])))
-    rules = RuleSet([Rule(action=a, states=keys) for a in range(4)], 3, 3, 8)
-    write_thesis_text(rules, tmp_path / "rules.txt")
-    (tmp_path / "rules.json").write_text(to_json(rules))
-    assert validate([str(tmp_path / "rules.txt"), "--rules", "thesis"]) == 0
-    assert "same figures" in capsys.readouterr().out
+    assert "same figures" in validate_one_state(grid)
 
 
 # --- timings, tables and plots --------------------------------------------------------------
