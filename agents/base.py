@@ -4,6 +4,7 @@ Modelled on Stable-Baselines3 (``learn``, ``predict``, ``save``/``load``) and sc
 constructor only stores parameters; learnt state ends in ``_``)::
 
     agent = make_agent("qtable", EnvConfig(), seed=0, alpha=0.1)
+    agent.get_params(); agent.set_params(alpha=0.2); repr(agent)  # declared parameters
     curve = agent.learn(10_000)          # budget in agent.budget_unit ("episodes" or "steps")
     actions = agent.predict(states)      # states: dzenv.batch.StateBatch -> int64[N]
     q = agent.action_values(states)      # float64[N, 4]
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import json
 from abc import ABC, abstractmethod
+from dataclasses import field
 from importlib import metadata
 from pathlib import Path
 from typing import ClassVar
@@ -23,6 +25,7 @@ import pandas as pd
 
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.params import Declared, check_int, declared
 from extractors.base import PluginLoadError  # one error for every failing plugin
 from extractors.formats import atomic_path
 
@@ -39,31 +42,34 @@ class UnknownAgentError(ValueError):
     pass
 
 
-class Agent(ABC):
-    """Base class: subclasses set ``name``, ``budget_unit`` and ``defaults`` (their parameters)."""
+@declared
+class Agent(Declared, ABC):
+    """Base class: subclasses set ``name`` and ``budget_unit`` and declare their parameters as
+    keyword-only fields with a ``constraints`` table (``dzenv.params``, under ``@declared``).
+    ``env_config`` and ``seed`` are the agent's context, positional, not parameters."""
 
     name: ClassVar[str]
     budget_unit: ClassVar[str] = "episodes"
-    defaults: ClassVar[dict] = {}
     #: ``predict`` is the argmax of ``action_values``, so whoever holds the values already (an
     #: extractor labelling millions of table states) need not ask again. Set automatically to
     #: False for a subclass that overrides ``predict``.
     predict_is_argmax: ClassVar[bool] = True
+
+    env_config: EnvConfig = field(kw_only=False)
+    seed: int = field(default=0, kw_only=False)
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         if "predict" in cls.__dict__ and "predict_is_argmax" not in cls.__dict__:
             cls.predict_is_argmax = False
 
-    def __init__(self, env_config: EnvConfig, seed: int = 0, **params):
-        unknown = sorted(set(params) - set(self.defaults))
-        if unknown:
-            allowed = ", ".join(sorted(self.defaults)) or "none"
-            raise ValueError(f"agent {self.name!r} has no parameter {unknown[0]!r}; "
-                             f"allowed: {allowed}")
-        self.env_config = env_config
-        self.seed = int(seed)
-        self.params = {**self.defaults, **params}
+    def _validate(self) -> None:
+        if not isinstance(self.env_config, EnvConfig):
+            raise ValueError(f"env_config must be a dzenv.EnvConfig, got "
+                             f"{type(self.env_config).__name__}")
+        check_int("seed", self.seed, 0)
+        self.seed = int(self.seed)
+        super()._validate()
 
     @abstractmethod
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
@@ -100,7 +106,7 @@ class Agent(ABC):
             "version": AGENT_FORMAT_VERSION,
             "agent": self.name,
             "seed": self.seed,
-            "params": self.params,
+            "params": self.get_params(),
             "env": self.env_config.kwargs(),
         }
         self._save_state(folder)
@@ -144,7 +150,9 @@ def agent_class(name: str) -> type[Agent]:
 
 
 def make_agent(name: str, env_config: EnvConfig, seed: int = 0, **params) -> Agent:
-    return agent_class(name)(env_config, seed=seed, **params)
+    cls = agent_class(name)
+    cls.check_names(params, "agent")
+    return cls(env_config, seed=seed, **params)
 
 
 def load_agent(folder: str | Path) -> Agent:
@@ -162,6 +170,7 @@ def load_agent(folder: str | Path) -> Agent:
         raise AgentFileError(f"{meta_path}: format version {meta.get('version')!r} unsupported")
     try:
         cls = agent_class(meta["agent"])
+        cls.check_names(meta["params"], "agent")
         agent = cls(EnvConfig(**meta["env"]), seed=meta["seed"], **meta["params"])
     except (KeyError, TypeError, ValueError) as exc:
         raise AgentFileError(f"{meta_path}: damaged ({exc})") from exc

@@ -37,6 +37,7 @@ from tqdm.auto import tqdm
 from agents.base import CURVE_COLUMNS, Agent
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
+from dzenv.params import OneOf, check_int, declared
 from dzenv.world import (
     SURVIVOR,
     is_terminal,
@@ -199,6 +200,7 @@ class _Plan:
                        steps_left, self.big_a, self.big_b)
 
 
+@declared
 class OracleAgent(Agent):
     """Exact planner for the steps left; ``objective`` ``"rescue"`` (most rescues, then the
     earliest, then return) or ``"return"`` (highest return). Needs no training.
@@ -208,20 +210,16 @@ class OracleAgent(Agent):
 
     name = "oracle"
     budget_unit = "episodes"
-    defaults: dict = {"objective": "rescue"}
+    constraints = {"objective": OneOf(*OBJECTIVES)}
+    objective: str = "rescue"
 
-    def __init__(self, env_config, seed=0, **params):
-        super().__init__(env_config, seed=seed, **params)
-        objective = self.params["objective"]
-        if not isinstance(objective, str) or objective not in OBJECTIVES:
-            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}; "
-                             f"got {objective!r}")
-        cfg = env_config
+    def _validate(self) -> None:
+        super()._validate()
+        cfg = self.env_config
         if cfg.max_steps is None:
             raise ValueError("the oracle plans over the steps left and needs a step limit; "
                              "got max_steps=None (give max_steps an integer)")
-        self.objective = objective
-        if objective == "rescue":
+        if self.objective == "rescue":
             self.big_a, self.big_b = lexicographic_constants(
                 cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards, cfg.n_survivors)
         else:
@@ -231,6 +229,7 @@ class OracleAgent(Agent):
         if top >= _MAX_VALUE:
             raise ValueError(f"values up to {top:.3g} exceed the {_MAX_VALUE:.3g} that float64 "
                              "holds exactly enough; use smaller rewards or fewer max_steps")
+        # Plans depend on the objective: a changed parameter starts a fresh cache.
         self._cache: OrderedDict[bytes, list[_Plan]] = OrderedDict()
         self._cache_bytes = 0
 
@@ -346,8 +345,7 @@ class OracleAgent(Agent):
         return int(self.outcome(batch, steps_left)[0, 0]), value
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
-        if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 0:
-            raise ValueError(f"budget must be a whole number of episodes >= 0, got {budget!r}")
+        check_int("budget", budget, 0)
         env = DisasterZoneEnv(**self.env_config.kwargs())
         rows = []
         for i in tqdm(range(budget), desc="oracle", disable=not progress, leave=False):

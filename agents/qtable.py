@@ -17,13 +17,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from numba import njit
 from tqdm.auto import tqdm
 
 from agents import qtable_fast as fast
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
-from agents.tabular import check_rates
 from dzenv.batch import StateBatch
+from dzenv.evaluate import EVAL_SEED_BASE
 from dzenv.features import (
     FEATURE_SIZES,
     feature_code,
@@ -31,12 +30,12 @@ from dzenv.features import (
     symbolic_features,
     symbolic_features_batch,
 )
-from dzenv.keys import key_space_size, pack_key
+from dzenv.keys import key_space_size, pack_key, pack_keys
 from dzenv.layout import parse_map
+from dzenv.params import OneOf, Real, check_int, declared
 from extractors.formats import atomic_path
 
 FAITHFUL_MODES = ("auto", True, False)
-TOP_LEVELS = ("off", "stochastic", "weighted")
 VIEWS = ("auto", "state", "features")
 TABLE_FILE = "q_table.npz"
 _CHUNK = 20_000  # episodes per compiled call when a progress bar is shown
@@ -55,31 +54,23 @@ FEATURE_RATES = {"alpha": 0.1, "gamma": 0.95, "epsilon": 0.2, "epsilon_decay": 0
                  "epsilon_min": 0.01, "alpha_decay": 0.99999671, "alpha_min": 0.01}
 
 
-@njit(cache=True)
-def _pack_many(grids, rows, cols, batteries, n_battery):
-    out = np.empty(rows.size, dtype=np.int64)
-    for i in range(rows.size):
-        out[i] = pack_key(grids[i], rows[i], cols[i], batteries[i], n_battery)
-    return out
-
-
+@declared
 class QTableAgent(Agent):
     """Tabular Q-learning; budget in episodes.
 
     Parameters: ``view="auto"`` ("state" | "features"; auto = "state" in faithful mode, else
     "features"), ``faithful="auto"`` (True/False; auto = faithful iff rules == "thesis" and the
     view is not "features"), the rates ``alpha, gamma, epsilon, epsilon_decay, epsilon_min,
-    alpha_decay, alpha_min`` (decays per episode; 1 = off), which default to ``STATE_RATES``
-    (the thesis's) on the state view and to ``FEATURE_RATES`` on the feature view,
-    ``zero_rows=False`` (faithful only: store the all-zero row of a state acted on greedily
-    before it was in the table, as the listing's ``_get_q`` did), ``top_level="off"``
-    ("stochastic" | "weighted": Sun's two-level agent, delegated to
-    ``agents.two_level.learn_two_level(agent, budget, progress)``), ``two_level={}``
-    (overrides of ``agents.two_level.TWO_LEVEL_DEFAULTS``).
+    alpha_decay, alpha_min`` (decays per episode; 1 = off), None by default: ``rates`` then
+    takes ``STATE_RATES`` (the thesis's) on the state view and ``FEATURE_RATES`` on the feature
+    view; ``zero_rows=False`` (faithful only: store the all-zero row of a state acted on
+    greedily before it was in the table, as the listing's ``_get_q`` did). Sun's two-level
+    agent on this table is its own agent, ``two-level`` (``agents.two_level``).
 
     Q-table access from Python (what the two-level learner and extractors use):
 
-    - ``view``; ``n_battery``: battery values in a state key (1 when the key holds no battery;
+    - ``key_view`` ("state" | "features", the view resolved), ``is_faithful``, ``rates``;
+      ``n_battery``: battery values in a state key (1 when the key holds no battery;
       1 on the feature view); ``key_of(grid, row, col, battery)`` keys one state;
     - ``table_keys()``, ``table_q_values()`` (same order), ``q_table_dict()`` (key -> Q-vector),
       all copies; ``visited_states()`` the keys as a ``StateBatch`` (battery -1 without one),
@@ -91,47 +82,52 @@ class QTableAgent(Agent):
 
     name = "qtable"
     budget_unit = "episodes"
-    defaults = {**FEATURE_RATES, "view": "auto", "faithful": "auto", "zero_rows": False,
-                "top_level": "off",
-                # Overrides of agents.two_level.TWO_LEVEL_DEFAULTS (used when top_level != off).
-                "two_level": {}}
+    constraints = {"view": OneOf(*VIEWS), "faithful": OneOf(*FAITHFUL_MODES),
+                   "zero_rows": OneOf(True, False), "alpha": Real(0.0, 1.0, True, True),
+                   **{k: Real(0.0, 1.0, none_ok=True) for k in STATE_RATES if k != "alpha"}}
+    view: str = "auto"
+    faithful: str | bool = "auto"
+    zero_rows: bool = False
+    # The rates; None takes the view's (``STATE_RATES`` or ``FEATURE_RATES``): see ``rates``.
+    alpha: float | None = None
+    gamma: float | None = None
+    epsilon: float | None = None
+    epsilon_decay: float | None = None
+    epsilon_min: float | None = None
+    alpha_decay: float | None = None
+    alpha_min: float | None = None
 
-    def __init__(self, env_config, seed=0, **params):
-        super().__init__(env_config, seed=seed, **params)
-        p = self.params
-        cfg = env_config
-        if p["view"] not in VIEWS:
-            raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {p['view']!r}")
-        if not (isinstance(p["faithful"], bool) or p["faithful"] == "auto"):
-            raise ValueError(f"faithful must be 'auto', true or false; got {p['faithful']!r}")
-        if p["faithful"] is True and p["view"] == "features":
+    def _validate(self) -> None:
+        super()._validate()
+        cfg = self.env_config
+        if self.faithful is True and self.view == "features":
             raise ValueError("faithful=True reproduces the thesis's full-state table; it needs "
                              "view 'state' or 'auto', got view 'features'")
-        self.faithful = (cfg.thesis and p["view"] != "features") if p["faithful"] == "auto" \
-            else bool(p["faithful"])
-        self.view = p["view"] if p["view"] != "auto" else \
-            ("state" if self.faithful else "features")
-        # Rates not given take the view's defaults; the stored params are the resolved ones.
-        rates = STATE_RATES if self.view == "state" else FEATURE_RATES
-        self.params = p = {**p, **rates, **{k: v for k, v in params.items() if k in rates}}
-        check_rates(p["alpha"], p["gamma"], p["epsilon"], p["epsilon_decay"], p["epsilon_min"],
-                    p["alpha_decay"], p["alpha_min"])
-        if not isinstance(p["zero_rows"], bool):
-            raise ValueError(f"zero_rows must be true or false; got {p['zero_rows']!r}")
-        if p["zero_rows"] and not self.faithful:
+        self.is_faithful = (cfg.thesis and self.view != "features") if self.faithful == "auto" \
+            else bool(self.faithful)
+        self.key_view = self.view if self.view != "auto" else \
+            ("state" if self.is_faithful else "features")
+        if self.zero_rows and not self.is_faithful:
             raise ValueError("zero_rows applies to the thesis-faithful mode only "
                              "(faithful=True, or 'auto' under rules='thesis')")
-        if p["top_level"] not in TOP_LEVELS:
-            raise ValueError(f"top_level must be one of {', '.join(TOP_LEVELS)}; "
-                             f"got {p['top_level']!r}")
-        if self.view == "features":
+        if self.key_view == "features":
             self.n_battery = 1
             self.key_space = int(np.prod(FEATURE_SIZES))
         else:
-            self.n_battery = 1 if self.faithful else cfg.battery_cap + 1
+            self.n_battery = 1 if self.is_faithful else cfg.battery_cap + 1
             self.key_space = key_space_size(cfg.n_rows, cfg.n_cols, self.n_battery)
-        self._epsilon = float(p["epsilon"])
-        self._alpha = float(p["alpha"])
+
+    @property
+    def rates(self) -> dict:
+        """The learning rates in force: those given, the view's defaults for the rest."""
+        view = STATE_RATES if self.key_view == "state" else FEATURE_RATES
+        return {k: view[k] if getattr(self, k) is None else float(getattr(self, k))
+                for k in STATE_RATES}
+
+    def __post_init__(self):
+        super().__post_init__()
+        self._epsilon = self.rates["epsilon"]
+        self._alpha = self.rates["alpha"]
         self._rng: np.random.Generator | None = None
         self.episodes_trained_ = 0
         self._set_arrays(np.empty(16, np.int64), np.empty((16, 4)), 0)
@@ -154,7 +150,7 @@ class QTableAgent(Agent):
     def key_of(self, grid, row, col, battery) -> int:
         grid = np.ascontiguousarray(grid, dtype=np.int8)
         battery = min(max(int(battery), 0), self.env_config.battery_cap)
-        if self.view == "features":
+        if self.key_view == "features":
             return int(feature_code(symbolic_features(grid, int(row), int(col), battery,
                                                       self.env_config.max_battery)))
         return int(pack_key(grid, int(row), int(col), battery, self.n_battery))
@@ -195,17 +191,17 @@ class QTableAgent(Agent):
         # A battery of -1 (unknown) reads as max_battery, as in every other view.
         b = np.clip(states.known_batteries(self.env_config.max_battery), 0,
                     self.env_config.battery_cap)
-        if self.view == "features":
+        if self.key_view == "features":
             return feature_codes(symbolic_features_batch(states.grids, states.rows,
                                                          states.cols, b,
                                                          self.env_config.max_battery))
-        return _pack_many(states.grids, states.rows, states.cols, b, self.n_battery)
+        return pack_keys(states.grids, states.rows, states.cols, b, self.n_battery)
 
     def action_values(self, states: StateBatch) -> np.ndarray:
         return self.q_values_of_keys(self.state_keys(states))
 
     def visited_states(self) -> StateBatch | None:
-        if self.view == "features":
+        if self.key_view == "features":
             # A feature code stands for many states and names none of them.
             return None
         cfg = self.env_config
@@ -213,32 +209,21 @@ class QTableAgent(Agent):
 
     # --- learning -------------------------------------------------------------------------
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
-        if self.params["top_level"] != "off":
-            from agents.two_level import learn_two_level
-
-            return learn_two_level(self, budget, progress)
-        from dzenv.evaluate import EVAL_SEED_BASE
-
-        if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 0:
-            raise ValueError(f"budget must be a whole number of episodes >= 0, got {budget!r}")
-        if not 0 <= self.seed < EVAL_SEED_BASE:
-            raise ValueError(f"seed must lie in [0, {EVAL_SEED_BASE}) (higher seeds are "
-                             f"held-out evaluation layouts), got {self.seed}")
-        cfg, p = self.env_config, self.params
+        self._check_budget(budget)
+        cfg, rates = self.env_config, self.rates
         budget = int(budget)
         want = self._count + budget * min(cfg.step_limit, 10_000)
-        self._reserve(min(want, _FEATURE_RESERVE) if self.view == "features" else want)
+        self._reserve(min(want, _FEATURE_RESERVE) if self.key_view == "features" else want)
         if cfg.layout is not None:
             grid, (row, col) = parse_map(cfg.layout)
         else:
             grid, row, col = np.zeros((cfg.n_rows, cfg.n_cols), np.int8), 0, 0
         world = fast.make_world(cfg, grid, row, col)
         learner = fast.Learner(
-            key_view=_VIEW_CODES[self.view], n_battery=int(self.n_battery),
-            faithful=bool(self.faithful), zero_rows=bool(p["zero_rows"]),
-            alpha=float(p["alpha"]), gamma=float(p["gamma"]),
-            epsilon_decay=float(p["epsilon_decay"]), epsilon_min=float(p["epsilon_min"]),
-            alpha_decay=float(p["alpha_decay"]), alpha_min=float(p["alpha_min"]))
+            key_view=_VIEW_CODES[self.key_view], n_battery=int(self.n_battery),
+            faithful=bool(self.is_faithful), zero_rows=bool(self.zero_rows),
+            **{k: rates[k] for k in ("alpha", "gamma", "epsilon_decay", "epsilon_min",
+                                     "alpha_decay", "alpha_min")})
         out = (np.empty(budget), np.empty(budget, np.int64), np.empty(budget, np.int64),
                np.empty(budget, np.bool_))
         step = _CHUNK if progress else max(budget, 1)
@@ -260,6 +245,12 @@ class QTableAgent(Agent):
         curve = pd.DataFrame(dict(zip(CURVE_COLUMNS, (episodes, *out), strict=True)))
         self.episodes_trained_ += budget
         return curve
+
+    def _check_budget(self, budget) -> None:
+        check_int("budget", budget, 0)
+        if self.seed >= EVAL_SEED_BASE:
+            raise ValueError(f"seed must lie in [0, {EVAL_SEED_BASE}) (higher seeds are "
+                             f"held-out evaluation layouts), got {self.seed}")
 
     def _reserve(self, n_states: int) -> None:
         """Reserve dense room for ``n_states`` (capped); see ``agents.qtable_fast``."""
@@ -283,11 +274,7 @@ class QTableAgent(Agent):
         with atomic_path(folder / TABLE_FILE) as tmp, open(tmp, "wb") as f:
             # ``view``: what the keys mean (a fixed-width string, loadable without pickle).
             np.savez(f, keys=self.table_keys(), values=self.table_q_values(),
-                     shape=self._layout_meta(), view=np.array(self.view))
-        if self.params["top_level"] != "off":
-            from agents.two_level import save_top_level
-
-            save_top_level(self, folder)
+                     shape=self._layout_meta(), view=np.array(self.key_view))
 
     def _load_state(self, folder: Path) -> None:
         path = folder / TABLE_FILE
@@ -314,9 +301,9 @@ class QTableAgent(Agent):
                                  f"{values.dtype}); expected int64 keys, float64 values")
         if keys.ndim != 1 or shape.shape != (3,):
             raise AgentFileError(f"{path}: keys must be one-dimensional, shape of 3")
-        if view != self.view:
+        if view != self.key_view:
             raise AgentFileError(f"{path}: a table keyed on view {view!r}, but agent.json "
-                                 f"describes view {self.view!r}")
+                                 f"describes view {self.key_view!r}")
         if not np.array_equal(shape, self._layout_meta()):
             raise AgentFileError(
                 f"{path}: table for a {shape[0]}x{shape[1]} grid with n_battery={shape[2]}, "
@@ -326,7 +313,3 @@ class QTableAgent(Agent):
         except ValueError as exc:
             raise AgentFileError(str(exc)) from exc
         self._set_arrays(keys.copy(), values.copy(), len(keys))
-        if self.params["top_level"] != "off":
-            from agents.two_level import load_top_level
-
-            load_top_level(self, folder)

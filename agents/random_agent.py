@@ -6,11 +6,13 @@ import numpy as np
 import pandas as pd
 
 from agents.base import Agent
+from dzenv.params import declared
 from dzenv.rollout import run_episodes
 
 _NOISE_STREAM = 0xACE  # the action-value generator: default_rng([seed, _NOISE_STREAM])
 
 
+@declared
 class RandomAgent(Agent):
     """Acts uniformly at random. Its action values are fresh uniform noise on every call, drawn
     from a generator seeded by the agent's seed, so that ``predict`` (their argmax) is a uniform
@@ -19,10 +21,9 @@ class RandomAgent(Agent):
 
     name = "random"
     budget_unit = "episodes"
-    defaults: dict = {}
 
-    def __init__(self, env_config, seed=0, **params):
-        super().__init__(env_config, seed=seed, **params)
+    def __post_init__(self):
+        super().__post_init__()
         self._noise = np.random.default_rng([self.seed, _NOISE_STREAM])
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:

@@ -2,8 +2,9 @@
 
 ``dqn`` (action values = the Q-network's outputs) and ``ppo`` (action values = the policy's
 action logits, whose argmax is its greedy action; they are not returns). Another SB3 algorithm
-is a subclass naming ``algo`` and ``defaults``. Budget unit: environment steps (all training
-worlds together). CPU only, one torch thread per process (several trainings share a machine).
+is a subclass naming its class (``_algorithm``) and declaring its parameters. Budget unit:
+environment steps (all training worlds together). CPU only, one torch thread per process
+(several trainings share a machine).
 
 ``view="egocentric"`` trains on ``dzenv.vector.DisasterZoneVecEnv`` (``n_envs`` worlds in one
 compiled call) and reads states with ``dzenv.wrappers.egocentric_states``, the same compiled
@@ -27,7 +28,6 @@ import time
 import warnings
 import zipfile
 from pathlib import Path
-from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -38,7 +38,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
-from dzenv.wrappers import FlatObservation, check_egocentric_args, egocentric_states
+from dzenv.params import Int, IntList, OneOf, Real, check_int, declared
+from dzenv.wrappers import FlatObservation, egocentric_states
 from extractors.formats import atomic_path
 
 WEIGHTS_FILE = "policy.pt"
@@ -92,73 +93,68 @@ class TrainingVecEnv(VecEnvWrapper):
         return obs, rewards, dones, infos
 
 
-def _check_positive_int(name, value, high):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or \
-            not 1 <= value <= high:
-        raise ValueError(f"{name} must be an integer 1..{high}, got {value!r}")
-
-
+@declared
 class SB3Agent(Agent):
-    """Shared wrapper: subclasses set ``algo`` (an SB3 class) and ``defaults``.
+    """Shared wrapper: a subclass names its SB3 class (``_algorithm``) and declares the
+    algorithm's keyword arguments as fields beside ours: ``net_arch`` (hidden layers),
+    ``reward_scale``, ``view``, ``n_envs`` and the egocentric view's ``radius``,
+    ``time_scalar``, ``time_levels``. Every parameter SB3Agent itself does not declare goes
+    to the algorithm."""
 
-    ``defaults`` holds the algorithm's keyword arguments plus our own (``own_params``):
-    ``net_arch`` (hidden layers), ``reward_scale``, ``view``, ``n_envs`` and the egocentric
-    view's ``radius``, ``time_scalar``, ``time_levels``.
-    """
-
-    algo: ClassVar[type]
     budget_unit = "steps"
-    #: Parameters of ours, not the SB3 algorithm's (never passed to it).
-    own_params: ClassVar[tuple[str, ...]] = ("net_arch", "reward_scale", "view", "n_envs",
-                                             "radius", "time_scalar", "time_levels")
-    view_defaults: ClassVar[dict] = {"view": "egocentric", "n_envs": 8, "radius": 3,
-                                     "time_scalar": True, "time_levels": 0}
+    constraints = {"net_arch": IntList(1), "reward_scale": Real(0.0, open_low=True),
+                   "view": OneOf(*VIEWS), "n_envs": Int(1, 4096), "radius": Int(1, 64),
+                   "time_scalar": OneOf(True, False), "time_levels": Int(0, 1000)}
+    net_arch: tuple[int, ...] = (128, 128)
+    reward_scale: float = 0.1
+    view: str = "egocentric"
+    n_envs: int = 8
+    radius: int = 3
+    time_scalar: bool = True
+    time_levels: int = 0
 
-    def __init__(self, env_config, seed=0, **params):
-        super().__init__(env_config, seed=seed, **params)
-        p = self.params
-        net = p["net_arch"]
-        if not (isinstance(net, list | tuple) and net and all(
-                isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in net)):
-            raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, "
-                             f"got {net!r}")
-        scale = p["reward_scale"]
-        if isinstance(scale, bool) or not isinstance(scale, int | float) or not scale > 0:
-            raise ValueError(f"reward_scale must be a positive number, got {scale!r}")
-        if p["view"] not in VIEWS:
-            raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {p['view']!r}")
-        _check_positive_int("n_envs", p["n_envs"], 4096)
-        check_egocentric_args(p["radius"], p["time_scalar"], p["time_levels"])
+    def _validate(self) -> None:
+        super()._validate()
+        self.net_arch = tuple(int(n) for n in self.net_arch)  # JSON gives lists
+
+    def __post_init__(self):
+        super().__post_init__()
         self._model = None
 
+    @staticmethod
+    def _algorithm() -> type:
+        raise NotImplementedError
+
+    def algorithm_kwargs(self) -> dict:
+        ours = set(SB3Agent.param_names())
+        return {k: v for k, v in self.get_params().items() if k not in ours}
+
     def _make_venv(self):
-        p, cfg = self.params, self.env_config
-        if p["view"] == "egocentric":
+        cfg = self.env_config
+        if self.view == "egocentric":
             from dzenv.vector import DisasterZoneVecEnv
 
-            return DisasterZoneVecEnv(cfg, p["n_envs"], radius=p["radius"],
-                                      time_scalar=p["time_scalar"],
-                                      time_levels=p["time_levels"])
+            return DisasterZoneVecEnv(cfg, self.n_envs, radius=self.radius,
+                                      time_scalar=self.time_scalar,
+                                      time_levels=self.time_levels)
         return DummyVecEnv([lambda: EpisodeStats(FlatObservation(DisasterZoneEnv(
-            **cfg.kwargs()))) for _ in range(p["n_envs"])])
+            **cfg.kwargs()))) for _ in range(self.n_envs)])
 
     @property
     def model(self):
         if self._model is None:
             torch.set_num_threads(1)
-            self._train_env = TrainingVecEnv(self._make_venv(), self.params["reward_scale"])
-            kwargs = {k: v for k, v in self.params.items() if k not in self.own_params}
+            self._train_env = TrainingVecEnv(self._make_venv(), self.reward_scale)
             try:
-                self._model = self.algo(
+                self._model = self._algorithm()(
                     "MlpPolicy", self._train_env, seed=self.seed, device="cpu", verbose=0,
-                    policy_kwargs={"net_arch": list(self.params["net_arch"])}, **kwargs)
+                    policy_kwargs={"net_arch": list(self.net_arch)}, **self.algorithm_kwargs())
             except (TypeError, AssertionError) as exc:
                 raise ValueError(f"agent {self.name!r}: bad parameter ({exc})") from exc
         return self._model
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
-        if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
-            raise ValueError(f"budget must be a positive number of steps, got {budget!r}")
+        check_int("budget", budget, 1)
         model = self.model
         torch.set_num_threads(1)
         done_before = len(self._train_env.rows)
@@ -170,10 +166,10 @@ class SB3Agent(Agent):
 
     def observations(self, states: StateBatch) -> np.ndarray:
         """``float32[N, D]``: the states as the network sees them (the training view)."""
-        p, cfg = self.params, self.env_config
-        if p["view"] == "egocentric":
-            return egocentric_states(states, p["radius"], cfg.max_battery, cfg.max_steps,
-                                     p["time_scalar"], p["time_levels"])
+        cfg = self.env_config
+        if self.view == "egocentric":
+            return egocentric_states(states, self.radius, cfg.max_battery, cfg.max_steps,
+                                     self.time_scalar, self.time_levels)
         if len(states) == 0:
             return np.zeros((0, self.model.observation_space.shape[0]), dtype=np.float32)
         return states.flat(cfg.max_battery)
@@ -216,18 +212,7 @@ class SB3Agent(Agent):
                                  f"describes ({str(exc).splitlines()[0]})") from exc
 
 
-def _dqn():
-    from stable_baselines3 import DQN
-
-    return DQN
-
-
-def _ppo():
-    from stable_baselines3 import PPO
-
-    return PPO
-
-
+@declared
 class DQNAgent(SB3Agent):
     """SB3 DQN. Defaults: see ``docs/agents.md`` for how they were chosen.
 
@@ -235,13 +220,30 @@ class DQNAgent(SB3Agent):
     """
 
     name = "dqn"
-    algo = property(lambda self: _dqn())
+    constraints = {**SB3Agent.constraints, "learning_rate": Real(0.0, open_low=True),
+                   "buffer_size": Int(1), "learning_starts": Int(0), "batch_size": Int(1),
+                   "gamma": Real(0.0, 1.0), "train_freq": Int(1), "gradient_steps": Int(-1),
+                   "target_update_interval": Int(1), "exploration_fraction": Real(0.0, 1.0),
+                   "exploration_final_eps": Real(0.0, 1.0), "n_steps": Int(1)}
+    learning_rate: float = 5e-4
+    buffer_size: int = 200_000
+    learning_starts: int = 10_000
+    batch_size: int = 256
+    gamma: float = 0.99
     # train_freq counts vector steps: one gradient step of 256 per 32 transitions.
-    defaults = {"learning_rate": 5e-4, "buffer_size": 200_000, "learning_starts": 10_000,
-                "batch_size": 256, "gamma": 0.99, "train_freq": 1, "gradient_steps": 1,
-                "target_update_interval": 8_000, "exploration_fraction": 0.2,
-                "exploration_final_eps": 0.05, "n_steps": 1, "net_arch": [128, 128],
-                "reward_scale": 0.1, **SB3Agent.view_defaults, "n_envs": 32}
+    train_freq: int = 1
+    gradient_steps: int = 1
+    target_update_interval: int = 8_000
+    exploration_fraction: float = 0.2
+    exploration_final_eps: float = 0.05
+    n_steps: int = 1
+    n_envs: int = 32
+
+    @staticmethod
+    def _algorithm() -> type:
+        from stable_baselines3 import DQN
+
+        return DQN
 
     def _values(self, obs):
         return self.model.q_net(obs)
@@ -253,14 +255,29 @@ class DQNAgent(SB3Agent):
         return actions
 
 
+@declared
 class PPOAgent(SB3Agent):
     """SB3 PPO; action values are the policy's logits (argmax = its greedy action)."""
 
     name = "ppo"
-    algo = property(lambda self: _ppo())
-    defaults = {"learning_rate": 3e-4, "n_steps": 128, "batch_size": 256, "n_epochs": 4,
-                "gamma": 0.99, "gae_lambda": 0.95, "ent_coef": 0.01, "net_arch": [256, 256],
-                "reward_scale": 0.1, **SB3Agent.view_defaults, "n_envs": 16}
+    constraints = {**SB3Agent.constraints, "learning_rate": Real(0.0, open_low=True),
+                   "n_steps": Int(2), "batch_size": Int(2), "n_epochs": Int(1),
+                   "gamma": Real(0.0, 1.0), "gae_lambda": Real(0.0, 1.0), "ent_coef": Real(0.0)}
+    learning_rate: float = 3e-4
+    n_steps: int = 128
+    batch_size: int = 256
+    n_epochs: int = 4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.01
+    net_arch: tuple[int, ...] = (256, 256)
+    n_envs: int = 16
+
+    @staticmethod
+    def _algorithm() -> type:
+        from stable_baselines3 import PPO
+
+        return PPO
 
     def _values(self, obs):
         return self.model.policy.get_distribution(obs).distribution.logits

@@ -24,6 +24,8 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
+from dzenv.params import check_number
+
 
 def check_discrete(env: gym.Env) -> tuple[int, int]:
     """``(n_states, n_actions)``; a ``ValueError`` unless both spaces are ``Discrete``."""
@@ -38,17 +40,11 @@ def check_discrete(env: gym.Env) -> tuple[int, int]:
 
 def check_rates(alpha, gamma, epsilon, epsilon_decay, epsilon_min, alpha_decay=1.0,
                 alpha_min=0.0) -> None:
-    for name, value, low, high in (("alpha", alpha, 0.0, 1.0), ("gamma", gamma, 0.0, 1.0),
-                                   ("epsilon", epsilon, 0.0, 1.0),
-                                   ("epsilon_decay", epsilon_decay, 0.0, 1.0),
-                                   ("epsilon_min", epsilon_min, 0.0, 1.0),
-                                   ("alpha_decay", alpha_decay, 0.0, 1.0),
-                                   ("alpha_min", alpha_min, 0.0, 1.0)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{name} must be a number in [{low}, {high}], got {value!r}")
-        if not low <= value <= high or (name == "alpha" and value == 0):
-            raise ValueError(f"{name} must lie in {'(' if name == 'alpha' else '['}{low}, "
-                             f"{high}], got {value!r}")
+    check_number("alpha", alpha, 0.0, 1.0, open_low=True)
+    for name, value in (("gamma", gamma), ("epsilon", epsilon), ("epsilon_decay", epsilon_decay),
+                        ("epsilon_min", epsilon_min), ("alpha_decay", alpha_decay),
+                        ("alpha_min", alpha_min)):
+        check_number(name, value, 0.0, 1.0)
 
 
 def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha: float,

@@ -1,7 +1,7 @@
 """Sun's two-level agent: tabular Q-learning below, RER rules (``extractors.rer_core``) on top.
 
-``QTableAgent.learn`` delegates here when its ``top_level`` is "stochastic" or "weighted".
-Every step: observe x, choose an action (below), step, Q-update the bottom level (the same
+Registered as ``two-level``: every ``qtable`` parameter (the bottom level) plus the top level's,
+flat. Every step: observe x, choose an action (below), step, Q-update the bottom level (the same
 update as ``agents.qtable_fast``, faithful or not, keyed on the agent's ``view``: the packed
 state or the feature code), then feed the step to RER with the TD test computed from the
 Q-values before the update. Action choice:
@@ -9,11 +9,12 @@ Q-values before the update. Action choice:
 - with probability epsilon (the agent's schedule) a uniform random action: the bottom level's
   own exploration, drawn exactly as plain ``qtable`` draws it;
 - otherwise, when no rule matches x, the bottom level's greedy action;
-- "stochastic": the top level decides with probability ``p_rules`` (Boltzmann at
+- ``mode="stochastic"``: the top level decides with probability ``p_rules`` (Boltzmann at
   ``temperature`` over the best success ratio (PM+1)/(PM+NM+2) of the matching rules of each
   action), else the bottom level's greedy action;
-- "weighted": Boltzmann at ``temperature`` over ``w_bottom * Qn(x, a) + w_rules * R(a)``, with
-  Qn the state's Q-values scaled to [0, 1] and R(a) as above (0 for actions no rule backs).
+- ``mode="weighted"``: Boltzmann at ``temperature`` over
+  ``w_bottom * Qn(x, a) + w_rules * R(a)``, with Qn the state's Q-values scaled to [0, 1] and
+  R(a) as above (0 for actions no rule backs).
 
 Layouts and exploration come from the agent's ``rng`` (so with ``p_rules = 0`` the Q-table is
 bit for bit plain ``qtable``'s); the top level's draws come from a second generator seeded from
@@ -24,46 +25,86 @@ stay on the agent: ``agent.rer_`` (the ``RuleStore``, it continues on the next `
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from agents.base import CURVE_COLUMNS
+from agents.base import CURVE_COLUMNS, AgentFileError
+from agents.qtable import QTableAgent
 from dzenv.features import feature_code, symbolic_features
 from dzenv.layout import parse_map
+from dzenv.params import OneOf, Real, declared
 from dzenv.world import count_survivors, is_terminal, sample_layout, step_world
-from extractors.rer import store_ruleset
-from extractors.rer_core import RERParams, RuleStore
+from extractors.formats import RuleFormatError, atomic_write, read_json, to_json
+from extractors.rer import ORDERS, store_ruleset
+from extractors.rer_core import RER_CONSTRAINTS, RERParams, RuleStore
 
-TWO_LEVEL_DEFAULTS = {
-    "p_rules": 0.15,      # stochastic: share of decisions the rules take when one matches
-    "temperature": 0.1,   # Boltzmann temperature within a level
-    "w_bottom": 0.5,      # weighted: weight of the scaled Q-values
-    "w_rules": 0.5,       # weighted: weight of the rules' success ratios
-    "order": "ratio",     # decision-list order of agent.rer_rules_ (extractors.rer.ORDERS)
-    **RERParams().asdict(),
-}
+MODES = ("stochastic", "weighted")
 TOP_LEVEL_SEED = 0x7E1  # the top level's generator: default_rng([seed, TOP_LEVEL_SEED])
+RULES_FILE = "rer_rules.json"
 
 
-def two_level_params(agent) -> tuple[dict, RERParams]:
-    """The agent's ``two_level`` dict over ``TWO_LEVEL_DEFAULTS``; unknown names are an error."""
-    given = dict(agent.params.get("two_level") or {})
-    unknown = sorted(set(given) - set(TWO_LEVEL_DEFAULTS))
-    if unknown:
-        raise ValueError(f"two_level has no parameter {unknown[0]!r}; allowed: "
-                         f"{', '.join(sorted(TWO_LEVEL_DEFAULTS))}")
-    p = {**TWO_LEVEL_DEFAULTS, **given}
-    for name in ("p_rules", "w_bottom", "w_rules"):
-        if isinstance(p[name], bool) or not isinstance(p[name], (int, float)) \
-                or not 0.0 <= p[name] <= 1.0:
-            raise ValueError(f"two_level {name} must be a number in [0, 1], got {p[name]!r}")
-    if isinstance(p["temperature"], bool) or not isinstance(p["temperature"], (int, float)) \
-            or p["temperature"] <= 0:
-        raise ValueError(f"two_level temperature must be a positive number, "
-                         f"got {p['temperature']!r}")
-    rer = RERParams(**{k: p[k] for k in RERParams.__dataclass_fields__})
-    return p, rer
+@declared
+class TwoLevelAgent(QTableAgent):
+    """``qtable`` with Sun's RER rule level on top (see the module docstring); every parameter
+    of ``qtable`` plus the top level's: ``mode`` ("stochastic" | "weighted"), ``p_rules``,
+    ``temperature``, ``w_bottom``, ``w_rules``, ``order`` (decision-list order of
+    ``rer_rules_``, ``extractors.rer.ORDERS``) and RER's thresholds (``extractors.rer_core.
+    RERParams``; the TD test discounts with the agent's own ``gamma``, as Sun's loop does)."""
+
+    name = "two-level"
+    constraints = {
+        **QTableAgent.constraints,
+        **{k: c for k, c in RER_CONSTRAINTS.items() if k != "gamma"},
+        "mode": OneOf(*MODES), "p_rules": Real(0.0, 1.0),
+        "temperature": Real(0.0, open_low=True), "w_bottom": Real(0.0, 1.0),
+        "w_rules": Real(0.0, 1.0), "order": OneOf(*ORDERS)}
+    mode: str = "stochastic"
+    p_rules: float = 0.15      # stochastic: share of decisions the rules take when one matches
+    temperature: float = 0.1   # Boltzmann temperature within a level
+    w_bottom: float = 0.5      # weighted: weight of the scaled Q-values
+    w_rules: float = 0.5       # weighted: weight of the rules' success ratios
+    order: str = "ratio"
+    t_pos: float = 0.5
+    decay: float = 0.9
+    t_gen: float = 4.0
+    t_shrink: float = 1.0
+    density: float = 0.01
+    deletion: str = "paper"
+    extract_if: str = "new"
+    keep_parent: bool = True
+
+    def _validate(self) -> None:
+        super()._validate()
+        self.rer_params()  # cross-parameter checks (t_shrink <= t_gen)
+
+    def rer_params(self) -> RERParams:
+        names = [k for k in RERParams.__dataclass_fields__ if k != "gamma"]
+        return RERParams(gamma=self.rates["gamma"], **{k: getattr(self, k) for k in names})
+
+    def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
+        return learn_two_level(self, budget, progress)
+
+    def _save_state(self, folder) -> None:
+        """The Q-table, and ``rer_rules_`` (if any) beside it. The store's hidden statistics
+        are not kept: a loaded agent's next ``learn`` starts RER afresh (its rules stay
+        readable for the ``rer`` extractor)."""
+        super()._save_state(folder)
+        rules = getattr(self, "rer_rules_", None)
+        if rules is not None:
+            atomic_write(Path(folder) / RULES_FILE, [to_json(rules)])
+
+    def _load_state(self, folder) -> None:
+        super()._load_state(folder)
+        path = Path(folder) / RULES_FILE
+        if not path.is_file():
+            return
+        try:
+            self.rer_rules_ = read_json(path)
+        except (RuleFormatError, UnicodeDecodeError) as exc:
+            raise AgentFileError(f"{path}: damaged rule file ({exc})") from exc
 
 
 def _boltzmann(values: np.ndarray, allowed: np.ndarray, temperature: float,
@@ -86,20 +127,15 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
     """Train ``agent`` (a ``QTableAgent``) for ``budget`` episodes with rules on top; returns
     the learning curve (``agents.base.CURVE_COLUMNS``) and leaves the Q-table, ``rer_`` and
     ``rer_rules_`` on the agent."""
-    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 0:
-        raise ValueError(f"budget must be a whole number of episodes >= 0, got {budget!r}")
-    mode = agent.params["top_level"]
-    if mode not in ("stochastic", "weighted"):
-        raise ValueError(f"top_level must be 'stochastic' or 'weighted', got {mode!r}")
-    tl, rer_params = two_level_params(agent)
-    cfg, p = agent.env_config, agent.params
-    gamma = float(p["gamma"])
-    eps_decay, eps_min = float(p["epsilon_decay"]), float(p["epsilon_min"])
-    alpha_decay, alpha_min = float(p["alpha_decay"]), float(p["alpha_min"])
-    epsilon = float(getattr(agent, "_epsilon", p["epsilon"]))
-    alpha = float(getattr(agent, "_alpha", p["alpha"]))
-    on_features = agent.view == "features"
-    faithful = bool(agent.faithful)
+    agent._check_budget(budget)
+    mode, rer_params = agent.mode, agent.rer_params()
+    cfg, p = agent.env_config, agent.rates
+    gamma = p["gamma"]
+    eps_decay, eps_min = p["epsilon_decay"], p["epsilon_min"]
+    alpha_decay, alpha_min = p["alpha_decay"], p["alpha_min"]
+    epsilon, alpha = float(agent._epsilon), float(agent._alpha)
+    on_features = agent.key_view == "features"
+    faithful = bool(agent.is_faithful)
     rng = agent.rng
     top_rng = getattr(agent, "_top_rng", None) or np.random.default_rng(
         [agent.seed, TOP_LEVEL_SEED])
@@ -127,7 +163,7 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
             if rng.random() < epsilon:
                 action = int(rng.integers(0, 4))
             else:
-                action, used_top = _choose(mode, tl, store, codes, qx, top_rng)
+                action, used_top = _choose(agent, store, codes, qx, top_rng)
                 n_top += used_top
             row, col, battery, reward, _, rescued = step_world(
                 grid, row, col, battery, action, cfg.max_battery, cfg.thesis, cfg.rewards)
@@ -164,9 +200,9 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
     agent._top_rng = top_rng
     agent.rer_ = store
     agent.rer_rules_ = store_ruleset(
-        store, cfg.n_rows, cfg.n_cols, cfg.max_battery, order=tl["order"],
-        meta={"extractor": "rer", "mode": "online", "top_level": mode, "order": tl["order"],
-              "params": tl, "episodes": int(agent.episodes_trained_ + budget)})
+        store, cfg.n_rows, cfg.n_cols, cfg.max_battery, order=agent.order,
+        meta={"extractor": "rer", "mode": "online", "top_level": mode, "order": agent.order,
+              "params": agent.get_params(), "episodes": int(agent.episodes_trained_ + budget)})
     agent.top_level_share_ = n_top / n_steps if n_steps else 0.0
     first = int(agent.episodes_trained_)
     agent.episodes_trained_ = first + int(budget)
@@ -175,20 +211,20 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
     return curve.astype({"rescued": np.int64, "steps": np.int64, "battery_out": bool})
 
 
-def _choose(mode, tl, store, codes, qx, top_rng) -> tuple[int, int]:
+def _choose(agent, store, codes, qx, top_rng) -> tuple[int, int]:
     """Exploitation step: ``(action, 1 if the rules took part else 0)``."""
     qrow = np.zeros(4) if qx is None else np.asarray(qx)
     hit, ratio = store.match_actions(codes)
     if not hit.any():
         return _argmax(qrow), 0
-    if mode == "stochastic":
-        if top_rng.random() >= tl["p_rules"]:
+    if agent.mode == "stochastic":
+        if top_rng.random() >= agent.p_rules:
             return _argmax(qrow), 0
-        return _boltzmann(ratio, hit, tl["temperature"], top_rng), 1
+        return _boltzmann(ratio, hit, agent.temperature, top_rng), 1
     span = qrow.max() - qrow.min()
     qn = (qrow - qrow.min()) / span if span > 0 else np.full(4, 0.5)
-    value = tl["w_bottom"] * qn + tl["w_rules"] * np.where(hit, ratio, 0.0)
-    return _boltzmann(value, np.ones(4, dtype=bool), tl["temperature"], top_rng), 1
+    value = agent.w_bottom * qn + agent.w_rules * np.where(hit, ratio, 0.0)
+    return _boltzmann(value, np.ones(4, dtype=bool), agent.temperature, top_rng), 1
 
 
 def _q_update(q, key, key2, action, reward, terminated, alpha, gamma, faithful) -> None:
@@ -210,35 +246,3 @@ def _q_update(q, key, key2, action, reward, terminated, alpha, gamma, faithful) 
     if row is None:
         row = q[key] = [0.0, 0.0, 0.0, 0.0]
     row[action] += alpha * (reward + gamma * boot - row[action])
-
-
-RULES_FILE = "rer_rules.json"
-
-
-def save_top_level(agent, folder) -> None:
-    """Write ``agent.rer_rules_`` (if any) beside the Q-table, atomically; for
-    ``QTableAgent._save_state``. The store's hidden statistics are not kept: a loaded agent's
-    next ``learn`` starts RER afresh (its rules stay readable for the ``rer`` extractor)."""
-    from pathlib import Path
-
-    from extractors.formats import atomic_write, to_json
-
-    rules = getattr(agent, "rer_rules_", None)
-    if rules is not None:
-        atomic_write(Path(folder) / RULES_FILE, [to_json(rules)])
-
-
-def load_top_level(agent, folder) -> None:
-    """Read what ``save_top_level`` wrote into ``agent.rer_rules_``; for ``_load_state``."""
-    from pathlib import Path
-
-    from agents.base import AgentFileError
-    from extractors.formats import RuleFormatError, read_json
-
-    path = Path(folder) / RULES_FILE
-    if not path.is_file():
-        return
-    try:
-        agent.rer_rules_ = read_json(path)
-    except (RuleFormatError, UnicodeDecodeError) as exc:
-        raise AgentFileError(f"{path}: damaged rule file ({exc})") from exc

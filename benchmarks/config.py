@@ -194,7 +194,7 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
         budget = check_value(f"agents.{name}.budget", budget, 1)
         if budget < 1:
             raise HarnessError(f"agents.{name}.budget must be positive, got {budget}")
-        params = check_params(f"agents.{name}", section, cls.defaults)
+        params = check_params(f"agents.{name}", section, cls.param_defaults())
         check_agent(name, cls, env, params)
         if name in agent_names:
             agents[name] = {"budget": budget, "budget_unit": cls.budget_unit, "params": params}
@@ -204,7 +204,7 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
     for name in sorted(set(extractor_names) | _overridden(overrides, "extractors")):
         cls = extractor_class(name)
         params = check_params(f"extractors.{name}", extractor_sections.get(name, {}),
-                              cls.defaults)
+                              cls.param_defaults())
         _construct(f"extractors.{name}", lambda: cls(**params))  # noqa: B023 (called now)
         if name in extractor_names:
             extractors[name] = params
@@ -247,11 +247,7 @@ def check_agent(name: str, cls, env: dict, params: dict) -> None:
     train), so a bad value fails now rather than after hours of training."""
     from dzenv.config import EnvConfig
 
-    agent = _construct(f"agents.{name}", lambda: cls(EnvConfig(**env), seed=0, **params))
-    if "two_level" in cls.defaults:  # a nested table the constructor leaves to the learner
-        from agents.two_level import two_level_params
-
-        _construct(f"agents.{name}.two_level", lambda: two_level_params(agent))
+    _construct(f"agents.{name}", lambda: cls(EnvConfig(**env), seed=0, **params))
 
 
 # Rolled-out states a cell may hold at once (experience and held-out states), in bytes: each

@@ -82,11 +82,11 @@ def list_everything() -> str:
     for name in available_agents():
         cls = agent_class(name)
         lines.append(f"  {name:<10} budget in {cls.budget_unit}; parameters: "
-                     f"{_params(cls.defaults)}")
+                     f"{_params(cls.param_defaults())}")
     lines.append("extractors (entry points 'dzrules.extractors', plugins included):")
     for name, ep in sorted(_entry_points().items()):
         try:
-            detail = f"parameters: {_params(extractor_class(name).defaults)}"
+            detail = f"parameters: {_params(extractor_class(name).param_defaults())}"
         except Exception as exc:  # a broken plugin is listed, not fatal
             detail = f"FAILS TO LOAD: {exc}"
         lines.append(f"  {name:<10} {ep.value}; {detail}")

@@ -415,6 +415,7 @@ def _cell_config(spec, name, ext, agent_folder_rel: str) -> dict:
 
 def _run_cell(spec, name, ext, root, agent, experience, agent_eval, validator, training,
               experience_seconds, agent_folder) -> dict:
+    from dzenv.params import check_is_fitted
     from extractors import formats, make_extractor
 
     rel = cell_relpath(spec["preset"], spec["agent"], name, spec["seed"])
@@ -426,6 +427,7 @@ def _run_cell(spec, name, ext, root, agent, experience, agent_eval, validator, t
     t0 = time.perf_counter()
     extractor.fit(experience)
     extraction_seconds = time.perf_counter() - t0
+    check_is_fitted(extractor, "rules_")  # a plugin's fit that set no rules fails by name
     ruleset = extractor.rules_
     t0 = time.perf_counter()
     record = dict(validator.score(ruleset, agent, experience, extraction_seconds))

@@ -31,7 +31,9 @@ def run(preset: str, episodes: int, seeds: list[int], modes: list[str]) -> pd.Da
     frames = []
     for mode in modes:
         for seed in seeds:
-            agent = make_agent("qtable", cfg, seed=seed, top_level=mode)
+            # "off" is plain qtable; the others the two-level agent on the same table.
+            agent = make_agent("qtable", cfg, seed=seed) if mode == "off" else \
+                make_agent("two-level", cfg, seed=seed, mode=mode)
             t0 = time.perf_counter()
             curve = agent.learn(episodes)
             seconds = time.perf_counter() - t0

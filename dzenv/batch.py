@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dzenv.features import symbolic_features_batch
-from dzenv.keys import pack_key, unpack_keys
+from dzenv.keys import pack_keys, unpack_keys
 from dzenv.wrappers import flat_encode, flat_size
 
 
@@ -112,6 +112,4 @@ class StateBatch:
 
     def keys(self, n_battery: int) -> np.ndarray:
         """Packed keys; ``n_battery=1`` keys the grid and position only (the thesis's state)."""
-        return np.array([pack_key(self.grids[i], self.rows[i], self.cols[i],
-                                  max(self.batteries[i], 0), n_battery)
-                         for i in range(len(self))], dtype=np.int64)
+        return pack_keys(self.grids, self.rows, self.cols, self.batteries, n_battery)

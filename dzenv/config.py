@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from dzenv.layout import parse_map
+from dzenv.params import check_choice, check_int, check_number
 from dzenv.world import (
     CHARGE,
     CHARGER,
@@ -23,13 +24,6 @@ from dzenv.world import (
 NO_LIMIT = 2**62
 # The largest grid side a study may ask for: tabular keys and planners hold 4**cells values.
 MAX_SIZE = 32
-
-
-def _check_int(name: str, value, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be at least {low}, got {value}")
 
 
 @dataclass(frozen=True)
@@ -57,25 +51,14 @@ class EnvConfig:
             value = getattr(self, name)
             if isinstance(value, np.integer):
                 object.__setattr__(self, name, int(value))
-        if not isinstance(self.rules, str) or self.rules not in RULE_SETS:
-            raise ValueError(f"rules must be one of {', '.join(RULE_SETS)}; got {self.rules!r}")
-        if not isinstance(self.start, str) or self.start not in START_MODES:
-            raise ValueError(f"start must be one of {', '.join(START_MODES)}; "
-                             f"got {self.start!r}")
+        check_choice("rules", self.rules, RULE_SETS)
+        check_choice("start", self.start, START_MODES)
         for name in ("reward_move", "reward_obstacle", "reward_rescue"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
-                    or not np.isfinite(value) or abs(value) > 1e6:
-                raise ValueError(f"{name} must be a finite number within +-1e6, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        _check_int("max_battery", self.max_battery, 1)
-        if self.max_battery > 10_000:
-            raise ValueError(f"max_battery must be at most 10000, got {self.max_battery}")
-        if self.max_steps is not None:
-            _check_int("max_steps", self.max_steps, 1)
-            if self.max_steps > 1_000_000:
-                raise ValueError(f"max_steps must be at most 1000000 (or None for no limit), "
-                                 f"got {self.max_steps}")
+            check_number(name, getattr(self, name), -1e6, 1e6)
+            object.__setattr__(self, name, float(getattr(self, name)))
+        check_int("max_battery", self.max_battery, 1, 10_000)
+        # None: no step limit.
+        check_int("max_steps", self.max_steps, 1, 1_000_000, none_ok=True)
         if self.layout is not None:
             grid, _ = parse_map(self.layout)
             set_ = object.__setattr__
@@ -90,12 +73,10 @@ class EnvConfig:
                 raise ValueError("start='corner' applies to sampled layouts; a fixed layout "
                                  "places the agent itself ('A')")
             return
-        _check_int("size", self.size, 2)
-        if self.size > MAX_SIZE:
-            raise ValueError(f"size must be at most {MAX_SIZE}, got {self.size}")
-        _check_int("n_obstacles", self.n_obstacles, 0)
-        _check_int("n_survivors", self.n_survivors, 1)
-        _check_int("n_chargers", self.n_chargers, 0)
+        check_int("size", self.size, 2, MAX_SIZE)
+        check_int("n_obstacles", self.n_obstacles, 0)
+        check_int("n_survivors", self.n_survivors, 1)
+        check_int("n_chargers", self.n_chargers, 0)
         n_items = self.n_obstacles + self.n_survivors + self.n_chargers + 1
         if n_items > self.size * self.size:
             raise ValueError(

@@ -20,6 +20,7 @@ import numpy as np
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
+from dzenv.params import check_int
 from dzenv.rollout import episode_cap, rollout
 
 EVAL_SEED_BASE = 1_000_000_000
@@ -61,14 +62,8 @@ def evaluate_policy(policy: Policy, env_config: EnvConfig, n_episodes: int = 100
     ``mean_return, rescue_rate, success_rate, battery_death_rate, mean_length``, each with its
     ``std_*``, and ``n_episodes``.
     """
-    if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) \
-            or n_episodes < 1:
-        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or \
-            not 0 <= seed < (2**62 - EVAL_SEED_BASE) // _SEEDS_PER_EVAL:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if n_episodes > _SEEDS_PER_EVAL:
-        raise ValueError(f"n_episodes must be at most {_SEEDS_PER_EVAL}, got {n_episodes}")
+    check_int("n_episodes", n_episodes, 1, _SEEDS_PER_EVAL)
+    check_int("seed", seed, 0, (2**62 - EVAL_SEED_BASE) // _SEEDS_PER_EVAL - 1)
     fallback = fallback or random_fallback(int(seed))
 
     def act(states: StateBatch) -> np.ndarray:

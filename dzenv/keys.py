@@ -38,6 +38,16 @@ def pack_key(grid, row, col, battery, n_battery):
 
 
 @njit(cache=True)
+def pack_keys(grids, rows, cols, batteries, n_battery):
+    """Batch ``pack_key``: ``int64[N]`` (a battery below 0, unknown, packs as 0; with
+    ``n_battery=1`` the battery is dropped anyway)."""
+    out = np.empty(rows.size, dtype=np.int64)
+    for i in range(rows.size):
+        out[i] = pack_key(grids[i], rows[i], cols[i], max(batteries[i], 0), n_battery)
+    return out
+
+
+@njit(cache=True)
 def unpack_key(key, n_rows, n_cols, n_battery):
     """Returns ``(grid, row, col, battery)``; the battery is -1 when the key does not hold it."""
     n_cells = n_rows * n_cols

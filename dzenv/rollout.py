@@ -24,6 +24,7 @@ from tqdm.auto import tqdm
 import dzenv
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.params import check_int
 
 Policy = Callable[[StateBatch], np.ndarray]
 
@@ -37,10 +38,7 @@ def episode_cap(env_or_config, max_episode_steps: int | None = None) -> int:
     """The number of steps after which the players stop an episode: ``max_episode_steps`` if
     given, else the environment's ``max_steps``, else ``ROLLOUT_CAP`` (no step limit)."""
     if max_episode_steps is not None:
-        if isinstance(max_episode_steps, bool) or \
-                not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be a positive integer or None, "
-                             f"got {max_episode_steps!r}")
+        check_int("max_episode_steps", max_episode_steps, 1)
         return int(max_episode_steps)
     cfg = env_or_config if isinstance(env_or_config, EnvConfig) else \
         getattr(getattr(env_or_config, "unwrapped", env_or_config), "config", None)

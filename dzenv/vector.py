@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from dzenv.config import EnvConfig
 from dzenv.layout import parse_map
+from dzenv.params import check_int
 from dzenv.world import is_terminal, sample_layout, step_world
 from dzenv.wrappers import (
     check_egocentric_args,
@@ -140,9 +141,7 @@ class DisasterZoneVecEnv(VecEnv):
                  time_scalar: bool = False, time_levels: int = 0, infos: str = "episode"):
         if not isinstance(config, EnvConfig):
             raise ValueError(f"config must be a dzenv.EnvConfig, got {type(config).__name__}")
-        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or \
-                not 1 <= n_envs <= 1_000_000:
-            raise ValueError(f"n_envs must be an integer 1..1000000, got {n_envs!r}")
+        check_int("n_envs", n_envs, 1, 1_000_000)
         check_egocentric_args(radius, time_scalar, time_levels)
         if infos not in INFO_MODES:
             raise ValueError(f"infos must be one of {', '.join(INFO_MODES)}; got {infos!r}")

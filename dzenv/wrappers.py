@@ -16,6 +16,7 @@ from numba import njit
 
 from dzenv.features import FEATURE_NAMES, FEATURES, symbolic_features
 from dzenv.keys import key_space_size, pack_key
+from dzenv.params import check_choice, check_int
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
 
 
@@ -219,14 +220,9 @@ def egocentric_space(radius: int, max_battery: int, max_steps: int | None, batte
 
 
 def check_egocentric_args(radius, time_scalar, time_levels) -> None:
-    if isinstance(radius, bool) or not isinstance(radius, (int, np.integer)) or \
-            not 1 <= radius <= 64:
-        raise ValueError(f"radius must be an integer 1..64, got {radius!r}")
-    if not isinstance(time_scalar, (bool, np.bool_)):
-        raise ValueError(f"time_scalar must be True or False, got {time_scalar!r}")
-    if isinstance(time_levels, bool) or not isinstance(time_levels, (int, np.integer)) or \
-            not 0 <= time_levels <= 1000:
-        raise ValueError(f"time_levels must be an integer 0..1000, got {time_levels!r}")
+    check_int("radius", radius, 1, 64)
+    check_choice("time_scalar", time_scalar, (True, False))
+    check_int("time_levels", time_levels, 0, 1000)
 
 
 class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):

@@ -2,9 +2,11 @@
 
 An extractor follows scikit-learn's conventions::
 
+    @declared
     class MyExtractor(Extractor):
         name = "mine"
-        defaults = {"depth": 3}            # every parameter and its default
+        constraints = {"depth": Int(1)}   # what each parameter may hold (dzenv.params)
+        depth: int = 3                    # every parameter a keyword field with its default
         def fit(self, experience):        # -> self, sets rules_ (a RuleSet)
             ...
             self.rules_ = RuleSet(...)
@@ -26,7 +28,8 @@ import numpy as np
 
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
-from extractors.ruleset import RuleSet, state_keys
+from dzenv.params import Declared, declared
+from extractors.ruleset import state_keys
 
 ENTRY_POINT_GROUP = "dzrules.extractors"
 
@@ -85,32 +88,16 @@ class Experience:
         return self.states.flat(self.env_config.max_battery)
 
 
-class Extractor:
+@declared
+class Extractor(Declared):
+    """Base of every extractor: parameters declared as keyword-only fields with a
+    ``constraints`` table (``dzenv.params``); ``fit(experience)`` returns ``self`` with
+    ``rules_`` (a ``RuleSet``) set."""
+
     name: ClassVar[str]
-    defaults: ClassVar[dict] = {}
-
-    def __init__(self, **params):
-        unknown = sorted(set(params) - set(self.defaults))
-        if unknown:
-            allowed = ", ".join(sorted(self.defaults)) or "none"
-            raise ValueError(f"extractor {self.name!r} has no parameter {unknown[0]!r}; "
-                             f"allowed: {allowed}")
-        for key, value in {**self.defaults, **params}.items():
-            setattr(self, key, value)
-        self._check_params()
-
-    def _check_params(self) -> None:  # noqa: B027 (optional hook, no-op default)
-        """Raise a one-line ValueError naming a bad parameter value and what is allowed.
-        Called by the constructor, so the harness checks every value before anything trains;
-        subclasses override it (fit may check again)."""
-
-    def get_params(self) -> dict:
-        return {key: getattr(self, key) for key in self.defaults}
 
     def fit(self, experience: Experience) -> Extractor:
         raise NotImplementedError
-
-    rules_: RuleSet
 
 
 def importance(action_values: np.ndarray) -> np.ndarray:
@@ -120,33 +107,6 @@ def importance(action_values: np.ndarray) -> np.ndarray:
     the validator's weighted fidelity and by the tree's and VIPER's sample weights."""
     q = np.asarray(action_values, dtype=np.float64).reshape(-1, 4)
     return q.max(axis=1) - q.min(axis=1) if len(q) else np.empty(0)
-
-
-def check_int(name: str, value, low: int, none_ok: bool = False) -> None:
-    """A ValueError unless ``value`` is an integer >= ``low`` (or None where allowed)."""
-    if value is None and none_ok:
-        return
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        extra = " or null" if none_ok else ""
-        raise ValueError(f"{name} must be an integer >= {low}{extra}, got {value!r}")
-
-
-def check_number(name: str, value, low: float, high: float = float("inf"),
-                 open_low: bool = False) -> None:
-    """A ValueError unless ``value`` is a number in [low, high] ((low, high] if open_low)."""
-    bad = isinstance(value, bool) or not isinstance(value, (int, float, np.number))
-    if not bad:
-        bad = not (low < value <= high if open_low else low <= value <= high)
-    if bad:
-        span = f"{'(' if open_low else '['}{low}, {high}]"
-        raise ValueError(f"{name} must be a number in {span}, got {value!r}")
-
-
-def check_choice(name: str, value, allowed) -> None:
-    if isinstance(value, bool) and not any(isinstance(a, bool) for a in allowed) \
-            or value not in allowed:
-        shown = ", ".join(str(a).lower() if isinstance(a, bool) else str(a) for a in allowed)
-        raise ValueError(f"{name} must be one of {shown}; got {value!r}")
 
 
 def _entry_points() -> dict[str, metadata.EntryPoint]:
@@ -177,4 +137,6 @@ def extractor_class(name: str) -> type[Extractor]:
 
 
 def make_extractor(name: str, **params) -> Extractor:
-    return extractor_class(name)(**params)
+    cls = extractor_class(name)
+    cls.check_names(params, "extractor")
+    return cls(**params)

@@ -17,6 +17,7 @@ import dzenv
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.evaluate import EVAL_SEED_BASE
+from dzenv.params import check_int
 from dzenv.rollout import Policy, Rollout, episode_cap, rollout  # noqa: F401  (re-exported)
 from extractors.base import Experience, Transitions
 from extractors.ruleset import state_keys
@@ -71,8 +72,7 @@ def collect_experience(agent: Teacher, env_config: EnvConfig, *, n_episodes: int
     ``max_episode_steps`` caps each rollout episode (default: the config's ``max_steps``,
     ``dzenv.rollout.ROLLOUT_CAP`` without one).
     """
-    if max_states is not None and max_states < 1:
-        raise ValueError(f"max_states must be a positive integer or None, got {max_states!r}")
+    check_int("max_states", max_states, 1, none_ok=True)
     rng = np.random.default_rng([int(seed), 0x5EED])
     ro = rollout(lambda: dzenv.make(env_config), training_seeds(seed, n_episodes), agent.predict,
                  epsilon=epsilon, rng=rng,

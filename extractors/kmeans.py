@@ -23,7 +23,8 @@ from sklearn.cluster import KMeans, MiniBatchKMeans
 from sklearn.exceptions import ConvergenceWarning
 
 from dzenv.features import FEATURES
-from extractors.base import Experience, Extractor, check_choice, check_int, check_number
+from dzenv.params import Int, OneOf, Real, check_int, declared
+from extractors.base import Experience, Extractor
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 
 NORMALISATIONS = ("minmax", "max", "state", "none")
@@ -67,6 +68,7 @@ def shared_predicates(features: np.ndarray, min_share: float) -> tuple[Predicate
     return tuple(preds)
 
 
+@declared
 class KMeansExtractor(Extractor):
     """Parameters (see docs/rules.md for the choices):
 
@@ -87,24 +89,30 @@ class KMeansExtractor(Extractor):
     """
 
     name = "kmeans"
-    defaults = {"n_clusters": 20, "n_init": 10, "random_state": 0, "normalise": "minmax",
-                "duplicates": "mean", "minibatch_threshold": 200_000, "fit_sample": 200_000,
-                "batch_size": 8192, "full": False,
-                "generalise": False, "min_share": 0.9, "max_rules": None,
-                "default_rule": "auto"}
+    constraints = {
+        "n_clusters": Int(1), "n_init": Int(1), "random_state": Int(0, none_ok=True),
+        "normalise": OneOf(*NORMALISATIONS), "duplicates": OneOf(*DUPLICATES),
+        "minibatch_threshold": Int(1), "fit_sample": Int(1), "batch_size": Int(1),
+        "full": OneOf(True, False), "generalise": OneOf(True, False),
+        "min_share": Real(0.0, 1.0, open_low=True), "max_rules": Int(1, none_ok=True),
+        "default_rule": OneOf("auto", True, False)}
+    n_clusters: int = 20
+    n_init: int = 10
+    random_state: int | None = 0
+    normalise: str = "minmax"
+    duplicates: str = "mean"
+    minibatch_threshold: int = 200_000
+    fit_sample: int = 200_000
+    batch_size: int = 8192
+    full: bool = False
+    generalise: bool = False
+    min_share: float = 0.9
+    max_rules: int | None = None
+    default_rule: str | bool = "auto"
 
-    def _check_params(self) -> None:
-        check_int("n_clusters", self.n_clusters, 1)
-        check_int("n_init", self.n_init, 1)
-        check_int("random_state", self.random_state, 0, none_ok=True)
-        check_choice("normalise", self.normalise, NORMALISATIONS)
-        check_choice("duplicates", self.duplicates, DUPLICATES)
-        for name in ("minibatch_threshold", "fit_sample", "batch_size"):
-            check_int(name, getattr(self, name), 1)
-        check_choice("generalise", self.generalise, (True, False))
-        check_choice("full", getattr(self, "full", False), (True, False))
-        check_number("min_share", self.min_share, 0.0, 1.0, open_low=True)
-        check_choice("default_rule", self.default_rule, ("auto", True, False))
+    def _validate(self) -> None:
+        super()._validate()
+        # With a default rule, one of the max_rules is the default: at least one cluster rule.
         check_int("max_rules", self.max_rules, 2 if self._with_default() else 1, none_ok=True)
 
     def _with_default(self) -> bool:
@@ -117,13 +125,7 @@ class KMeansExtractor(Extractor):
         return int(self.max_rules) - (1 if self._with_default() else 0)
 
     def fit(self, experience: Experience) -> KMeansExtractor:
-        if self.duplicates not in DUPLICATES:
-            raise ValueError(f"duplicates must be one of {', '.join(DUPLICATES)}; "
-                             f"got {self.duplicates!r}")
-        if not 0.0 < float(self.min_share) <= 1.0:
-            raise ValueError(f"min_share must lie in (0, 1], got {self.min_share!r}")
-        if self._k() < 1:
-            raise ValueError(f"n_clusters must be at least 1, got {self._k()!r}")
+        self._validate()  # parameters may have been set by attribute since construction
         q_rows = np.asarray(experience.q_values, dtype=np.float64)
         keys_rows = experience.keys
         if len(q_rows) == 0:
@@ -224,10 +226,11 @@ class KMeansExtractor(Extractor):
         return rules
 
 
+@declared
 class GeneralisingKMeansExtractor(KMeansExtractor):
     """``kmeans`` with ``generalise=True``: each cluster described by the feature predicates its
     states share, so that its rules fire on unseen states. Registered under its own name so a
     study compares it with the thesis's exact-state rules side by side."""
 
     name = "kmeans-gen"
-    defaults = {**KMeansExtractor.defaults, "generalise": True}
+    generalise: bool = True

@@ -20,9 +20,17 @@ import numpy as np
 from numba import njit
 
 from dzenv.features import FEATURES, feature_codes
+from dzenv.params import Int, OneOf, Real, declared
 from dzenv.world import ACTION_NAMES
-from extractors.base import Experience, Extractor, check_int
-from extractors.rer_core import N_VALUES, LearnedRule, RERParams, RuleStore, td_positive
+from extractors.base import Experience, Extractor
+from extractors.rer_core import (
+    N_VALUES,
+    RER_CONSTRAINTS,
+    LearnedRule,
+    RERParams,
+    RuleStore,
+    td_positive,
+)
 from extractors.ruleset import Predicate, Rule, RuleSet
 from extractors.tree import fit_default
 
@@ -221,6 +229,7 @@ def replay_arrays(experience: Experience, params: RERParams, max_transitions: in
     return experience.symbolic[s], a, positive, ends
 
 
+@declared
 class RERExtractor(Extractor):
     """Sun's RER rules over the named symbolic features; see ``docs/rer.md``."""
 
@@ -231,42 +240,39 @@ class RERExtractor(Extractor):
     # The extractor's defaults generalise and build the decision list greedily from agreement
     # with the agent (results/benchmarks/rer_generalisation.md has the sweep); the spec's are
     # one setting away.
-    defaults = {
-        "mode": "auto",
-        **RERParams().asdict(),
-        "t_gen": 1.0,
-        "t_shrink": 0.0,
-        "max_transitions": 100_000,
-        "order": "greedy",
-        "min_ig": None,
-        "max_rules": None,
-    }
+    constraints = {**RER_CONSTRAINTS, "mode": OneOf(*MODES),
+                   "max_transitions": Int(1, none_ok=True), "order": OneOf(*ORDERS),
+                   "min_ig": Real(none_ok=True), "max_rules": Int(1, none_ok=True)}
+    mode: str = "auto"
+    t_pos: float = 0.5
+    gamma: float = 0.99
+    decay: float = 0.9
+    t_gen: float = 1.0
+    t_shrink: float = 0.0
+    density: float = 0.01
+    deletion: str = "paper"
+    extract_if: str = "new"
+    keep_parent: bool = True
+    max_transitions: int | None = 100_000
+    order: str = "greedy"
+    min_ig: float | None = None
+    max_rules: int | None = None
 
-    def _check_params(self) -> None:
-        self._check()
+    def _validate(self) -> None:
+        super()._validate()
+        self._rer_params()  # the cross-parameter checks (t_shrink <= t_gen)
 
-    def _check(self) -> RERParams:
-        check_int("max_rules", self.max_rules, 1, none_ok=True)
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {', '.join(MODES)}; got {self.mode!r}")
-        if self.order not in ORDERS:
-            raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {self.order!r}")
-        mt = self.max_transitions
-        if mt is not None and (isinstance(mt, bool) or not isinstance(mt, (int, np.integer))
-                               or mt < 1):
-            raise ValueError(f"max_transitions must be a positive integer or None, got {mt!r}")
-        if self.min_ig is not None and not isinstance(self.min_ig, (int, float)):
-            raise ValueError(f"min_ig must be a number or None, got {self.min_ig!r}")
+    def _rer_params(self) -> RERParams:
         return RERParams(**{k: getattr(self, k) for k in _PARAM_NAMES})
 
     def fit(self, experience: Experience) -> RERExtractor:
-        params = self._check()
+        self._validate()
+        params = self._rer_params()
         cfg = experience.env_config
         found = online_rules(experience) if self.mode != "offline" else None
         if self.mode == "online" and found is None:
-            raise ValueError("rer mode 'online' needs the rules of a two-level agent "
-                             "(qtable with top_level 'stochastic' or 'weighted'); this "
-                             "experience has none: use mode 'offline' or 'auto'")
+            raise ValueError("rer mode 'online' needs the rules the 'two-level' agent learns; "
+                             "this experience has none: use mode 'offline' or 'auto'")
         meta = {"extractor": self.name, "params": self.get_params()}
         if found is not None:
             self.rules_ = self._finish(self._rescore(found, experience, meta), experience)

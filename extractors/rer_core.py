@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from dzenv.features import FEATURES
+from dzenv.params import OneOf, Real
 
 N_FEATURES = len(FEATURES)
 N_ACTIONS = 4
@@ -41,6 +42,15 @@ M_USED, M_ACTIVE, M_HIDDEN, M_NOW = 0, 1, 2, 3
 _RENORMALISE_ABOVE = 1e100
 
 
+# What each of RERParams's thresholds may hold; the rer extractor and the two-level agent
+# declare the same parameters, so they share the table.
+RER_CONSTRAINTS = {
+    "t_pos": Real(), "gamma": Real(0.0, 1.0), "decay": Real(0.0, 1.0, open_low=True),
+    "t_gen": Real(), "t_shrink": Real(), "density": Real(0.0, 1.0),
+    "deletion": OneOf(*DELETIONS), "extract_if": OneOf(*EXTRACT_IF),
+    "keep_parent": OneOf(True, False)}
+
+
 @dataclass(frozen=True)
 class RERParams:
     """The spec's thresholds, with the CLARION library's / papers' values as defaults."""
@@ -56,18 +66,8 @@ class RERParams:
     keep_parent: bool = True    # a generalised rule hides its predecessor, restored on delete
 
     def __post_init__(self):
-        if self.deletion not in DELETIONS:
-            raise ValueError(f"deletion must be one of {', '.join(DELETIONS)}; "
-                             f"got {self.deletion!r}")
-        if self.extract_if not in EXTRACT_IF:
-            raise ValueError(f"extract_if must be one of {', '.join(EXTRACT_IF)}; "
-                             f"got {self.extract_if!r}")
-        for name in ("t_pos", "gamma", "decay", "t_gen", "t_shrink", "density"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{name} must be a number, got {value!r}")
-        if not 0.0 < self.decay <= 1.0:
-            raise ValueError(f"decay must lie in (0, 1], got {self.decay!r}")
+        for name, constraint in RER_CONSTRAINTS.items():
+            constraint.check(name, getattr(self, name))
         if self.t_shrink > self.t_gen:
             raise ValueError(f"t_shrink ({self.t_shrink}) must not exceed t_gen ({self.t_gen})")
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from dzenv.batch import StateBatch
 from dzenv.features import (
@@ -31,26 +30,14 @@ from dzenv.features import (
     decode_codes,
     feature_codes,
 )
-from dzenv.keys import pack_key
 
 NO_RULE = -1
 _FEATURE_INDEX = {name: i for i, name in enumerate(FEATURE_NAMES)}
 
 
-@njit(cache=True)
-def _pack_keys(grids, rows, cols):
-    out = np.empty(grids.shape[0], dtype=np.int64)
-    for i in range(grids.shape[0]):
-        out[i] = pack_key(grids[i], rows[i], cols[i], 0, 1)
-    return out
-
-
 def state_keys(states: StateBatch) -> np.ndarray:
-    """``states.keys(1)`` compiled: a Q-table of millions of states would take seconds per call
-    through the per-state Python loop."""
-    if len(states) == 0:
-        return np.empty(0, dtype=np.int64)
-    return _pack_keys(states.grids, states.rows, states.cols)
+    """Grid + position keys (``states.keys(1)``): the thesis's notion of a state."""
+    return states.keys(1)
 
 
 @dataclass(frozen=True)

@@ -21,14 +21,8 @@ from sklearn.tree import DecisionTreeClassifier
 from dzenv.batch import StateBatch
 from dzenv.features import FEATURE_SIZES as _SIZES
 from dzenv.features import FEATURES, decode_codes, feature_codes
-from extractors.base import (
-    Experience,
-    Extractor,
-    check_choice,
-    check_int,
-    check_number,
-    importance,
-)
+from dzenv.params import Int, OneOf, Real, declared
+from extractors.base import Experience, Extractor, importance
 from extractors.experience import rollout, training_seeds
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 
@@ -92,6 +86,7 @@ def leaf_predicates(tree: DecisionTreeClassifier) -> dict[int, tuple[Predicate, 
     return out
 
 
+@declared
 class TreeExtractor(Extractor):
     """Parameters: ``max_rules`` (None: ``max_leaf_nodes`` decides; set, it replaces
     ``max_leaf_nodes``: rules = leaves, the default rule included), ``weighting`` ("count":
@@ -104,22 +99,26 @@ class TreeExtractor(Extractor):
     rollouts', to pick the best iteration)."""
 
     name = "tree"
-    defaults = {"max_rules": None, "weighting": "count", "max_depth": None,
-                "max_leaf_nodes": 32, "ccp_alpha": 0.0, "min_weight_fraction_leaf": 0.0,
-                "random_state": 0, "viper": False,
-                "viper_iterations": 5, "viper_episodes": 20, "viper_eval_episodes": 50}
+    constraints = {
+        "max_rules": Int(1, none_ok=True), "weighting": OneOf("count", "gap"),
+        "max_depth": Int(1, none_ok=True), "max_leaf_nodes": Int(2, none_ok=True),
+        "ccp_alpha": Real(0.0), "min_weight_fraction_leaf": Real(0.0, 0.5),
+        "random_state": Int(0, none_ok=True), "viper": OneOf(True, False),
+        "viper_iterations": Int(1), "viper_episodes": Int(1), "viper_eval_episodes": Int(1)}
+    max_rules: int | None = None
+    weighting: str = "count"
+    max_depth: int | None = None
+    max_leaf_nodes: int | None = 32
+    ccp_alpha: float = 0.0
+    min_weight_fraction_leaf: float = 0.0
+    random_state: int | None = 0
+    viper: bool = False
+    viper_iterations: int = 5
+    viper_episodes: int = 20
+    viper_eval_episodes: int = 50
 
-    def _check_params(self) -> None:
-        check_int("max_rules", self.max_rules, 1, none_ok=True)
-        check_choice("weighting", self.weighting, ("count", "gap"))
-        check_int("max_depth", self.max_depth, 1, none_ok=True)
-        check_int("max_leaf_nodes", self.max_leaf_nodes, 2, none_ok=True)
-        check_number("ccp_alpha", self.ccp_alpha, 0.0)
-        check_number("min_weight_fraction_leaf", self.min_weight_fraction_leaf, 0.0, 0.5)
-        check_int("random_state", self.random_state, 0, none_ok=True)
-        check_choice("viper", self.viper, (True, False))
-        for name in ("viper_iterations", "viper_episodes", "viper_eval_episodes"):
-            check_int(name, getattr(self, name), 1)
+    def _validate(self) -> None:
+        super()._validate()
         room = VIPER_EVAL_OFFSET - VIPER_OFFSET
         if self.viper_iterations * self.viper_episodes > room:
             raise ValueError(f"viper_iterations * viper_episodes must be at most {room} (the "
@@ -264,8 +263,9 @@ class TreeExtractor(Extractor):
         return (*fits[pick], history)
 
 
+@declared
 class ViperExtractor(TreeExtractor):
     """``tree`` with ``viper=True`` (Q-DAgger), under its own name for side-by-side studies."""
 
     name = "viper"
-    defaults = {**TreeExtractor.defaults, "viper": True}
+    viper: bool = True

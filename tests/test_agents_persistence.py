@@ -35,7 +35,7 @@ def test_round_trip(name, tmp_path):
     agent.learn(BUDGETS[name])
     agent.save(tmp_path)
     back = load_agent(tmp_path)
-    assert type(back) is type(agent) and back.params == agent.params
+    assert type(back) is type(agent) and back.get_params() == agent.get_params()
     states = some_states()
     np.testing.assert_array_equal(back.action_values(states), agent.action_values(states))
 

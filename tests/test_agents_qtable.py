@@ -1,8 +1,6 @@
 """The compiled Q-learner: agreement with the plain-Python reference, determinism, accessors."""
 
 import json
-import sys
-import types
 
 import numpy as np
 import pandas as pd
@@ -49,7 +47,7 @@ def test_fast_and_reference_agree_on_the_feature_view(rules):
     rates = dict(alpha=0.3, gamma=0.95, epsilon=0.3, epsilon_decay=0.995, epsilon_min=0.05,
                  alpha_decay=0.99, alpha_min=0.02)
     agent = QTableAgent(cfg, seed=7, view="features", **rates)
-    assert agent.view == "features" and not agent.faithful
+    assert agent.key_view == "features" and not agent.is_faithful
     curve = agent.learn(300)
     q, ref_curve = train_reference(cfg, 300, seed=7, view="features", **rates)
     assert len(q) > 500
@@ -103,15 +101,15 @@ def test_progress_bar_chunks_give_the_same_run(monkeypatch):
 def test_keys_hold_the_battery_only_outside_faithful_mode():
     v1 = QTableAgent(EnvConfig(), seed=0, view="state")
     thesis = QTableAgent(EnvConfig(rules="thesis"), seed=0)
-    assert not v1.faithful and v1.n_battery == 21
-    assert thesis.faithful and thesis.n_battery == 1
+    assert not v1.is_faithful and v1.n_battery == 21
+    assert thesis.is_faithful and thesis.n_battery == 1
     assert QTableAgent(EnvConfig(rules="thesis"), faithful=False,
                        view="state").n_battery == 321
     for agent in (v1, thesis):
         agent.learn(50)
         states = agent.visited_states()
         assert len(states) == agent.n_states
-        assert (states.batteries == -1).all() == agent.faithful
+        assert (states.batteries == -1).all() == agent.is_faithful
         # The table's own states read back their own rows.
         np.testing.assert_array_equal(agent.action_values(states), agent.table_q_values())
 
@@ -154,15 +152,6 @@ def test_bad_budget_and_seed():
         QTableAgent(EnvConfig(), seed=2_000_000_000).learn(1)
 
 
-def test_top_level_delegates_to_two_level(monkeypatch):
-    calls = []
-    fake = types.ModuleType("agents.two_level")
-    fake.learn_two_level = lambda agent, budget, progress: calls.append((agent, budget)) or "c"
-    monkeypatch.setitem(sys.modules, "agents.two_level", fake)
-    agent = QTableAgent(EnvConfig(), top_level="stochastic")
-    assert agent.learn(12) == "c" and calls == [(agent, 12)]
-
-
 def test_qtable_reaches_the_oracle_return_on_a_small_layout():
     cfg = EnvConfig(layout=SMALL_MAP, max_battery=10, max_steps=30)
     best = OracleAgent(cfg).learn(1).iloc[0]
@@ -173,13 +162,13 @@ def test_qtable_reaches_the_oracle_return_on_a_small_layout():
 
 
 def test_views_by_default():
-    assert QTableAgent(EnvConfig()).view == "features"
+    assert QTableAgent(EnvConfig()).key_view == "features"
     thesis = QTableAgent(EnvConfig(rules="thesis"))
-    assert thesis.view == "state" and thesis.faithful
-    assert thesis.params["alpha"] == 0.1 and thesis.params["epsilon_decay"] == 1.0
+    assert thesis.key_view == "state" and thesis.is_faithful
+    assert thesis.rates["alpha"] == 0.1 and thesis.rates["epsilon_decay"] == 1.0
     on_features = QTableAgent(EnvConfig(rules="thesis"), view="features")
-    assert not on_features.faithful
-    assert QTableAgent(EnvConfig(), view="state", alpha=0.3).params["alpha"] == 0.3
+    assert not on_features.is_faithful
+    assert QTableAgent(EnvConfig(), view="state", alpha=0.3).rates["alpha"] == 0.3
 
 
 def test_feature_key_is_the_code_of_the_symbolic_view():
@@ -227,7 +216,7 @@ def test_feature_table_save_load_and_views_kept_apart(tmp_path):
     with np.load(tmp_path / "f" / "q_table.npz", allow_pickle=False) as z:
         assert str(z["view"]) == "features"
     loaded = load_agent(tmp_path / "f")
-    assert loaded.view == "features"
+    assert loaded.key_view == "features"
     np.testing.assert_array_equal(loaded.table_keys(), agent.table_keys())
     np.testing.assert_array_equal(loaded.table_q_values(), agent.table_q_values())
     states = StateBatch.from_observations(

@@ -114,7 +114,7 @@ def test_save_load_round_trip_keeps_the_egocentric_view(tmp_path, name):
     agent.learn(600)
     agent.save(tmp_path / name)
     back = load_agent(tmp_path / name)
-    assert back.params == agent.params and back.params["view"] == "egocentric"
+    assert back.get_params() == agent.get_params() and back.view == "egocentric"
     batch = states()
     np.testing.assert_array_equal(back.action_values(batch), agent.action_values(batch))
     assert back.model.observation_space == agent.model.observation_space

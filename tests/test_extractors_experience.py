@@ -51,7 +51,6 @@ class TableAgent(Agent):
     """A stand-in Q-table agent: fixed keys (some of them visited), values by key."""
 
     name = "table-test"
-    defaults: dict = {}
 
     def __init__(self, cfg, keys):
         super().__init__(cfg)

@@ -131,7 +131,9 @@ def test_shared_predicates_pick_the_fewest_values():
 
 
 def test_rejects_bad_parameters():
-    with pytest.raises(ValueError, match="no parameter 'k'"):
+    with pytest.raises(ValueError, match="extractor 'kmeans' has no parameter 'k'; allowed: "):
+        make_extractor("kmeans", k=3)
+    with pytest.raises(TypeError, match="'k'"):  # the constructor's own signature
         KMeansExtractor(k=3)
     with pytest.raises(ValueError, match="min_share"):
         KMeansExtractor(generalise=True, min_share=0).fit(experience())

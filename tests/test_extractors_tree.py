@@ -23,7 +23,6 @@ class FeatureAgent(Agent):
     """Towards the nearest survivor; with none in sight, down unless an obstacle is below."""
 
     name = "feature-test"
-    defaults: dict = {}
 
     def learn(self, budget, progress=False):
         raise NotImplementedError

@@ -125,7 +125,7 @@ def test_failing_extractor_is_isolated_and_retried(plugin, tmp_path, capsys):  #
     (["--extractor", "nosuch"], ["nosuch", "allowed", "lookup"]),
     (["--preset", "nosuch"], ["nosuch", "tiny", "thesis"]),
     (["--set", "agents.random.nosuch=1"], ["nosuch", "allowed"]),
-    (["--set", "agents.qtable.alpha=fast"], ["alpha", "float"]),
+    (["--set", "agents.qtable.alpha=fast"], ["alpha", "number", "fast"]),
     (["--set", "env.size=3.5"], ["env.size", "int"]),
     (["--set", "env.rules=v9"], ["rules", "thesis"]),
     (["--set", "nosection.x=1"], ["nosection", "allowed", "env"]),

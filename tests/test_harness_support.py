@@ -19,15 +19,18 @@ import time
 
 import numpy as np
 
+from dzenv.params import Real, declared
 from extractors.base import Extractor
 from extractors.ruleset import Rule, RuleSet
 
 
+@declared
 class LookupExtractor(Extractor):
     """One exact-state rule per action: the agent's greedy choice, state by state."""
 
     name = "lookup"
-    defaults = {"delay": 0.0}
+    constraints = {"delay": Real(0.0)}
+    delay: float = 0.0
 
     def fit(self, experience):
         time.sleep(self.delay)
@@ -42,7 +45,6 @@ class LookupExtractor(Extractor):
 
 class FailingExtractor(Extractor):
     name = "failing"
-    defaults = {}
 
     def fit(self, experience):
         raise RuntimeError("deliberate failure from the test plugin")
@@ -82,7 +84,6 @@ class MajorityExtractor(Extractor):
     """A single unconditional rule (an empty conjunction): the agent's most common action."""
 
     name = "majority"
-    defaults = {}
 
     def fit(self, experience):
         action = int(np.bincount(np.asarray(experience.actions), minlength=4).argmax())

@@ -21,14 +21,17 @@ from extractors.validator import RECORD_KEYS, RuleValidator
 PLUGIN = '''
 import numpy as np
 
+from dzenv.params import Int, Real, declared
 from extractors import Extractor, Rule, RuleSet
 
 
+@declared
 class MajorityExtractor(Extractor):
     """One rule, always firing: the agent's most frequent greedy action."""
 
     name = "demo_majority"
-    defaults = {"min_support": 1}
+    constraints = {"min_support": Int(1)}
+    min_support: int = 1
 
     def fit(self, experience):
         counts = np.bincount(experience.actions, minlength=4)
@@ -45,12 +48,14 @@ import pandas as pd
 from agents import Agent
 
 
+@declared
 class RightAgent(Agent):
     """Always Right: an agent plugin in one module."""
 
     name = "demo_right"
     budget_unit = "episodes"
-    defaults = {}
+    constraints = {"temperature": Real(0.0)}
+    temperature: float = 1.0
 
     def learn(self, budget, progress=False):
         return pd.DataFrame(columns=["episode", "return", "rescued", "steps", "battery_out"])
@@ -141,8 +146,14 @@ def test_agent_plugins_are_found_through_entry_points(installed):
 
     assert {"qtable", "oracle", "demo_right"} <= set(available_agents())
     assert agent_class("qtable") is QTableAgent
-    agent = make_agent("demo_right", EnvConfig(), seed=0)
+    agent = make_agent("demo_right", EnvConfig(), seed=0, temperature=0.5)
     assert evaluate_agent(agent, n_episodes=3)["n_episodes"] == 3.0
+    assert repr(agent) == "RightAgent(temperature=0.5)" and agent.get_params() == \
+        {"temperature": 0.5}
+    with pytest.raises(ValueError, match=r"temperature must be a number in \[0.0, inf\]"):
+        make_agent("demo_right", EnvConfig(), temperature=-1.0)
+    with pytest.raises(ValueError, match="agent 'demo_right' has no parameter 'speed'"):
+        make_agent("demo_right", EnvConfig(), speed=1)
     with pytest.raises(AgentPluginError, match="'broken_agent'.*needs libfoo"):
         agent_class("broken_agent")
     with pytest.raises(UnknownAgentError, match="unknown agent 'nope'; allowed: .*demo_right"):

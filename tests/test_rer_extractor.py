@@ -113,7 +113,7 @@ def test_order_rules():
 
 
 def test_online_rules_of_a_two_level_agent():
-    agent = make_agent("qtable", TINY, seed=0, top_level="weighted")
+    agent = make_agent("two-level", TINY, seed=0, mode="weighted")
     agent.learn(300)
     assert len(agent.rer_rules_) > 0
     exp = collect_experience(agent, TINY, n_episodes=10, seed=0)

@@ -6,7 +6,8 @@ import pytest
 
 from agents import load_agent, make_agent
 from agents.base import CURVE_COLUMNS
-from agents.two_level import TWO_LEVEL_DEFAULTS, load_top_level, save_top_level
+from agents.qtable import QTableAgent
+from agents.two_level import TwoLevelAgent
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from extractors.formats import to_json
@@ -19,10 +20,7 @@ TINY = EnvConfig(size=3, n_obstacles=1, n_survivors=2, n_chargers=1, max_battery
 
 
 def two_level(cfg, seed=0, mode="stochastic", **tl):
-    agent = make_agent("qtable", cfg, seed=seed, top_level=mode)
-    if tl:
-        agent.params["two_level"] = tl   # until QTableAgent carries the parameter itself
-    return agent
+    return make_agent("two-level", cfg, seed=seed, mode=mode, **tl)
 
 
 def test_without_the_top_level_it_is_plain_qtable():
@@ -65,25 +63,30 @@ def test_learning_continues_where_it_stopped():
     assert np.array_equal(one.table_q_values(), whole.table_q_values())
 
 
-def test_parameters_are_checked():
-    with pytest.raises(ValueError, match="two_level has no parameter 'speed'"):
-        two_level(TINY, speed=1).learn(1)
-    with pytest.raises(ValueError, match="p_rules"):
-        two_level(TINY, p_rules=1.5).learn(1)
+def test_parameters_are_flat_and_checked_at_construction():
+    with pytest.raises(ValueError, match="agent 'two-level' has no parameter 'speed'"):
+        two_level(TINY, speed=1)
+    with pytest.raises(ValueError, match=r"p_rules must be a number in \[0.0, 1.0\]"):
+        two_level(TINY, p_rules=1.5)
     with pytest.raises(ValueError, match="temperature"):
-        two_level(TINY, temperature=0).learn(1)
+        two_level(TINY, temperature=0)
+    with pytest.raises(ValueError, match="t_shrink"):
+        two_level(TINY, t_gen=1.0, t_shrink=2.0)
     with pytest.raises(ValueError, match="budget"):
         two_level(TINY).learn(-1)
-    assert {"p_rules", "temperature", "w_bottom", "w_rules", "t_gen"} <= set(TWO_LEVEL_DEFAULTS)
+    names = set(TwoLevelAgent.param_names())
+    assert {"mode", "p_rules", "temperature", "w_bottom", "w_rules", "t_gen"} <= names
+    # The bottom level's parameters are the plain table's, one discount for both levels.
+    assert set(QTableAgent.param_names()) <= names and "two_level" not in names
+    assert two_level(TINY, gamma=0.9).rer_params().gamma == 0.9
 
 
 def test_rules_survive_save_and_load(tmp_path):
     agent = two_level(FIXED, seed=0)
     agent.learn(50)
     agent.save(tmp_path / "a")
-    save_top_level(agent, tmp_path / "a")
     loaded = load_agent(tmp_path / "a")
-    load_top_level(loaded, tmp_path / "a")
+    assert type(loaded) is TwoLevelAgent and loaded.get_params() == agent.get_params()
     assert to_json(loaded.rer_rules_) == to_json(agent.rer_rules_)
 
 
@@ -91,11 +94,10 @@ def test_on_the_feature_key_without_rules_it_is_plain_feature_qtable():
     plain = make_agent("qtable", TINY, seed=5, view="features", epsilon_decay=0.99,
                        alpha_decay=0.995)
     c1 = plain.learn(200)
-    both = make_agent("qtable", TINY, seed=5, view="features", epsilon_decay=0.99,
-                      alpha_decay=0.995, top_level="stochastic")
-    both.params["two_level"] = {"p_rules": 0.0}
+    both = make_agent("two-level", TINY, seed=5, view="features", epsilon_decay=0.99,
+                      alpha_decay=0.995, p_rules=0.0)
     c2 = both.learn(200)
-    assert both.view == "features" and both.visited_states() is None
+    assert both.key_view == "features" and both.visited_states() is None
     assert np.array_equal(plain.table_keys(), both.table_keys())
     assert np.array_equal(plain.table_q_values(), both.table_q_values())
     pd.testing.assert_frame_equal(c1, c2, check_dtype=False)
@@ -103,7 +105,7 @@ def test_on_the_feature_key_without_rules_it_is_plain_feature_qtable():
 
 @pytest.mark.parametrize("mode", ["stochastic", "weighted"])
 def test_runs_on_the_feature_key(mode):
-    agent = make_agent("qtable", TINY, seed=0, view="features", top_level=mode)
+    agent = make_agent("two-level", TINY, seed=0, view="features", mode=mode)
     curve = agent.learn(300)
     assert len(curve) == 300 and agent.top_level_share_ > 0 and len(agent.rer_rules_) > 0
     # The bottom level's rows are feature codes, which any state of the same features reads.

@@ -199,7 +199,6 @@ class FeatureAgent(Agent):
     symbolic features, so a tree can match it exactly."""
 
     name = "feature-test"
-    defaults: dict = {}
 
     def learn(self, budget, progress=False):
         raise NotImplementedError
