@@ -219,7 +219,7 @@ def ceiling_line(summary: pd.DataFrame) -> str:
     """The solvable ceiling next to the rescue rates: the oracle's, when the study has one."""
     ok = summary[(summary.status == "ok") & (summary.agent == "oracle")]
     tail = ("Random layouts can wall survivors off, which caps every rescue rate; "
-            "`python -m benchmarks.ceilings` measures the cap (docs/harness.md).")
+            "`python -m benchmarks.scripts.ceilings` measures the cap (docs/harness.md).")
     if ok.empty or "agent_rescue_rate" not in ok.columns:
         return ("Ceiling: no `oracle` cell in this study (add `--agent oracle` for the "
                 f"solvable ceiling on these layouts). {tail}\n")

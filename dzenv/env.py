@@ -100,8 +100,8 @@ class DisasterZoneEnv(gym.Env):
 
     Sampled layouts are not checked for reachability: under ``"v1"`` obstacles can wall
     survivors off from the agent, which at the default sizes caps the rescue rate of any
-    policy at about 0.819 (``results/benchmarks/ceilings.md``, measured by
-    ``python -m benchmarks.ceilings``). Under ``"thesis"`` the agent walks through obstacles.
+    policy at about 0.819 (``results/benchmarks/ceilings.md``, measured by ``python -m
+    benchmarks.scripts.ceilings``). Under ``"thesis"`` the agent walks through obstacles.
 
     ## Rewards
     A step's reward is a base reward for the kind of move, minus the low-battery penalty

@@ -6,7 +6,7 @@ cluster a rule ``IF the state is one of the cluster's states THEN argmax(centroi
 Two ways to cluster a large table. By default, past ``minibatch_threshold`` points, the centres
 are fitted by ``MiniBatchKMeans`` (float32) on a seeded sample of ``fit_sample`` points and every
 point then goes to its nearest centre, which keeps the thesis-preset Q-table within seconds
-(``benchmarks/kmeans_speed.py``): this is *not* the thesis's k-means. ``full=True`` is the
+(``benchmarks/scripts/kmeans_speed.py``): this is *not* the thesis's k-means. ``full=True`` is the
 listing: scikit-learn's ``KMeans`` (float64, Lloyd) on every point, however many, minutes on the
 thesis-preset table. The two differ most where a few outlying Q-vectors dominate the scale.
 

@@ -227,7 +227,7 @@ def test_bad_parameters_are_refused_in_one_line():
 
 
 def test_ceilings_helpers_agree_with_the_oracle_and_count_layouts():
-    from benchmarks.ceilings import exact_best_rescues, n_layouts, normalised_return
+    from benchmarks.scripts.ceilings import exact_best_rescues, n_layouts, normalised_return
 
     cfg = EnvConfig(layout="A . S\nX S C", max_battery=3, max_steps=4)
     oracle = OracleAgent(cfg)

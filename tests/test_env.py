@@ -259,7 +259,7 @@ def test_rgb_render_tells_the_kinds_apart():
 
 # --- the speed benchmark runs (its figures are for humans, not for asserts) ----------------
 def test_env_speed_benchmark_prints_three_paths(capsys):
-    from benchmarks.env_speed import main
+    from benchmarks.scripts.env_speed import main
 
     main(["--steps", "300", "--fast-steps", "3000", "--rules", "thesis"])
     out = capsys.readouterr().out

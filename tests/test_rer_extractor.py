@@ -224,7 +224,7 @@ def test_greedy_order_picks_the_best_margin_first(trained):
                                   ["--t-gen", "0.5", "--t-shrink", "1", "--extract-if", "all"],
                                   ["--extract-if", "all"], ["--episodes", "0"]])
 def test_generalisation_benchmark_rejects_bad_values(argv, capsys):
-    from benchmarks.rer_generalisation import main
+    from benchmarks.scripts.rer_generalisation import main
 
     assert main(argv) == 2                       # before anything trains
     assert capsys.readouterr().err.strip()

@@ -4,8 +4,8 @@ the held-out layouts of ``evaluate_policy(..., seed=SEED)``. Prints one JSON lin
 training seconds (wall and process CPU: on a shared machine the CPU time is the one-core
 figure).
 
-    NUMBA_NUM_THREADS=1 python -m benchmarks.deep_agents ppo --steps 1000000 --seed 0
-    python -m benchmarks.deep_agents dqn --steps 100000 --set batch_size=128
+    NUMBA_NUM_THREADS=1 python -m benchmarks.scripts.deep_agents ppo --steps 1000000 --seed 0
+    python -m benchmarks.scripts.deep_agents dqn --steps 100000 --set batch_size=128
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Rescue rates of the agents on 1,000 held-out layouts: the table ``docs/agents.md`` reports.
 
-    python -m benchmarks.agents_eval                     # thesis preset (v1) and FIXED_LAYOUT
-    python -m benchmarks.agents_eval --agents random oracle --episodes 200
+    python -m benchmarks.scripts.agents_eval             # thesis preset (v1) and FIXED_LAYOUT
+    python -m benchmarks.scripts.agents_eval --agents random oracle --episodes 200
 
 Each agent trains with its budget (``--qtable-episodes``, ``--dqn-steps``; the fixed layout uses
 the ``--fixed-*`` budgets), then plays the held-out episodes of ``dzenv.evaluate``.

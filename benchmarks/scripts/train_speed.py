@@ -1,8 +1,9 @@
 """Training speed of the compiled ``qtable`` learner, side by side with plain Python.
 
-    python -m benchmarks.train_speed                       # the thesis run, both rule sets
-    python -m benchmarks.train_speed --rules thesis --episodes 200000 --transcription-steps 500000
-    python -m benchmarks.train_speed --episodes 100000 --rules v1 --reference-episodes 5000
+    python -m benchmarks.scripts.train_speed                       # the thesis run, both rule sets
+    python -m benchmarks.scripts.train_speed --rules thesis --episodes 200000 \\
+        --transcription-steps 500000
+    python -m benchmarks.scripts.train_speed --episodes 100000 --rules v1 --reference-episodes 5000
 
 The thesis's run: 1,000,500 episodes on a 4x4 grid, 5 obstacles, 4 survivors, 2 chargers,
 battery 20, 100 steps. Each rule set is timed in a fresh process, so that its peak memory
@@ -280,7 +281,7 @@ def main(argv=None) -> int:
                                   args.transcription_steps, args.feature_episodes, args.seed)))
         return 0
     for rules in (["v1", "thesis"] if args.rules == "both" else [args.rules]):
-        cmd = [sys.executable, "-m", "benchmarks.train_speed", "--_child", "--rules", rules,
+        cmd = [sys.executable, "-m", "benchmarks.scripts.train_speed", "--_child", "--rules", rules,
                "--episodes", str(args.episodes), "--reference-episodes",
                str(args.reference_episodes), "--transcription-steps",
                str(args.transcription_steps), "--feature-episodes",

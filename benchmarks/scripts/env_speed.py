@@ -1,6 +1,6 @@
 """Environment steps per second: gymnasium.make, the bare env, and the compiled fast path.
 
-    python -m benchmarks.env_speed --steps 200000 --rules v1
+    python -m benchmarks.scripts.env_speed --steps 200000 --rules v1
 
 Every path takes uniformly random actions and starts a new episode whenever one ends
 (terminated or truncated), so the figures include reset costs at their natural rate.

@@ -1,6 +1,6 @@
 """How long the k-means extractor takes on Q-tables of thesis size.
 
-    python -m benchmarks.kmeans_speed [--sizes 1e5 1e6 5e6] [--generalise]
+    python -m benchmarks.scripts.kmeans_speed [--sizes 1e5 1e6 5e6] [--generalise]
 
 Synthetic Q-tables: distinct random 4x4 states (grid + position keys, as the thesis-preset table)
 with mostly negative Q-vectors drawn around 40 prototype vectors, so that there is cluster

@@ -9,7 +9,7 @@ against the agent's. ``--online`` adds the two-level agent's own rules (``top_le
 trained for ``--online-episodes``, with fidelity measured against that agent (its own rescue
 rate in the row's label; "x agent" stays against the qtable's).
 
-    python -m benchmarks.rer_generalisation --help
+    python -m benchmarks.scripts.rer_generalisation --help
 """
 
 from __future__ import annotations
@@ -162,7 +162,8 @@ def main(argv=None) -> int:
         with open(args.out, "w") as fh:
             command = " ".join(sys.argv[1:] if argv is None else argv)
             fh.write("# RER generalisation sweep\n\nCommand: `python -m "
-                     f"benchmarks.rer_generalisation {command}`\n\n" + "\n".join(lines) + "\n")
+                     f"benchmarks.scripts.rer_generalisation {command}`\n\n"
+                     + "\n".join(lines) + "\n")
     return 0
 
 

@@ -1,7 +1,7 @@
 """Ceilings and floors on the held-out layouts: what an optimal agent and random play reach.
 
-    python -m benchmarks.ceilings                          # thesis preset sizes, v1, seed 0
-    python -m benchmarks.ceilings --reward-rescue 20 --seeds 0 1 2 3 4
+    python -m benchmarks.scripts.ceilings                          # thesis preset sizes, v1, seed 0
+    python -m benchmarks.scripts.ceilings --reward-rescue 20 --seeds 0 1 2 3 4
 
 For each evaluation seed, on the layouts of ``dzenv.evaluate.evaluate_policy(..., n, seed)``:
 the rescue-objective and the return-objective oracles' rescue rate and return (as evaluated,

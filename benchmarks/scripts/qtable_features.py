@@ -1,7 +1,7 @@
 """The feature-keyed ``qtable`` over seeds: greedy and epsilon-0.05 rescue on held-out layouts.
 
-    python -m benchmarks.qtable_features                          # class defaults, seeds 0..4
-    python -m benchmarks.qtable_features --seeds 0 1 --episodes 500000 --set alpha=0.05 \\
+    python -m benchmarks.scripts.qtable_features              # class defaults, seeds 0..4
+    python -m benchmarks.scripts.qtable_features --seeds 0 1 --episodes 500000 --set alpha=0.05 \\
         --set epsilon_decay=0.999995 --checkpoints 4
 
 Each seed trains a fresh agent (one core) on the thesis preset's layout sizes (``EnvConfig()``,
@@ -14,13 +14,13 @@ row per seed and the mean with a 95% bootstrap interval over seeds (``benchmarks
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
 import numpy as np
 
 from agents import make_agent
+from benchmarks.config import parse_value
 from benchmarks.stats import bootstrap_ci
 from dzenv.config import EnvConfig
 from dzenv.evaluate import evaluate_policy
@@ -39,13 +39,6 @@ def epsilon_policy(policy, epsilon: float, seed: int):
         return actions
 
     return act
-
-
-def _value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
 
 
 def run_seed(cfg, seed, episodes, params, eval_episodes, checkpoints) -> dict:
@@ -78,7 +71,8 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-episodes", type=int, default=1000)
     ap.add_argument("--checkpoints", type=int, default=1)
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                    help="a qtable parameter, e.g. alpha=0.05 (JSON value)")
+                    help="a qtable parameter, e.g. alpha=0.05 (a literal, as benchmarks.run reads"
+                         " --set)")
     args = ap.parse_args(argv)
     params = {}
     for item in args.set:
@@ -86,7 +80,7 @@ def main(argv=None) -> int:
         if not sep:
             print(f"qtable_features: --set wants NAME=VALUE, got {item!r}", file=sys.stderr)
             return 2
-        params[name] = _value(value)
+        params[name] = parse_value(value)
     if args.episodes is None:
         from benchmarks.config import load_presets
 

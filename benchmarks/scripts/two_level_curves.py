@@ -1,7 +1,7 @@
 """Does Sun's rule level help Q-learning on DisasterZone? Learning curves of ``qtable`` with
 and without rules on top, same preset, budget and seeds.
 
-    python -m benchmarks.two_level_curves --preset small --episodes 20000 --n-seeds 5 \
+    python -m benchmarks.scripts.two_level_curves --preset small --episodes 20000 --n-seeds 5 \
         --out results/two-level
 
 Writes ``curves.csv`` (every episode of every run), ``summary.csv`` (per mode: mean rescued and

@@ -2,7 +2,7 @@
 ``DummyVecEnv`` of the same worlds (``EgocentricObservation(DisasterZoneEnv)``), in one run,
 with uniform random actions drawn beforehand (so the policy costs nothing).
 
-    NUMBA_NUM_THREADS=1 python -m benchmarks.vec_speed --n-envs 64 --steps 2000000
+    NUMBA_NUM_THREADS=1 python -m benchmarks.scripts.vec_speed --n-envs 64 --steps 2000000
 """
 
 from __future__ import annotations
