@@ -13,6 +13,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from benchmarks.report import MIN_SEEDS_FOR_CI  # noqa: E402
+from benchmarks.stats import bootstrap_band  # noqa: E402
 from benchmarks.study import Cell, agent_relpath  # noqa: E402
 from extractors.formats import atomic_path  # noqa: E402
 
@@ -40,10 +41,7 @@ def curve_band(curves: list[np.ndarray], n_boot: int = 500, seed: int = 0):
         return mean, mean, mean
     if len(curves) < MIN_SEEDS_FOR_CI:
         return mean, stacked.min(axis=0), stacked.max(axis=0)
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(curves), size=(n_boot, len(curves)))
-    boots = stacked[idx].mean(axis=1)
-    low, high = np.quantile(boots, [0.025, 0.975], axis=0)
+    low, high = bootstrap_band(stacked, n_boot, seed=seed)
     return mean, low, high
 
 

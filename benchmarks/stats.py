@@ -51,12 +51,28 @@ def bootstrap_ci(values: Sequence[float], strata: Sequence | None = None,
     point = float(statistic(values[None, :], axis=1)[0])
     rng = np.random.default_rng(seed)
     groups = [values[labels == s] for s in _ordered_unique(labels)]
-    samples = np.concatenate(
-        [g[rng.integers(0, len(g), size=(n_boot, len(g)))] for g in groups], axis=1)
-    stats = statistic(samples, axis=1)
-    alpha = (1 - confidence) / 2
-    low, high = np.quantile(stats, [alpha, 1 - alpha])
+    samples = np.concatenate([g[_resample(rng, len(g), n_boot)] for g in groups], axis=1)
+    low, high = _percentiles(statistic(samples, axis=1), confidence)
     return point, float(low), float(high)
+
+
+def bootstrap_band(rows: np.ndarray, n_boot: int = 500, confidence: float = 0.95,
+                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` per column: the percentile-bootstrap interval of the mean over rows
+    (rows resampled whole: one row a seed's learning curve)."""
+    rows = np.asarray(rows, dtype=float)
+    idx = _resample(np.random.default_rng(seed), len(rows), n_boot)
+    return _percentiles(rows[idx].mean(axis=1), confidence)
+
+
+def _resample(rng: np.random.Generator, n: int, n_boot: int) -> np.ndarray:
+    """``n_boot`` draws of ``n`` indices with replacement."""
+    return rng.integers(0, n, size=(n_boot, n))
+
+
+def _percentiles(stats: np.ndarray, confidence: float):
+    alpha = (1 - confidence) / 2
+    return np.quantile(stats, [alpha, 1 - alpha], axis=0)
 
 
 def _ordered_unique(labels: np.ndarray) -> list:

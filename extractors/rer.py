@@ -21,7 +21,6 @@ from numba import njit
 
 from dzenv.features import FEATURES, feature_codes
 from dzenv.params import Int, OneOf, Real, declared
-from dzenv.world import ACTION_NAMES
 from extractors.base import Experience, Extractor
 from extractors.rer_core import (
     N_VALUES,
@@ -337,24 +336,3 @@ def _learned_of(rule: Rule) -> LearnedRule:
     st = rule.stats
     return LearnedRule(rule.action, tuple(masks), float(st.get("PM", 0.0)),
                        float(st.get("NM", 0.0)), float(st.get("IG", 0.0)))
-
-
-def rule_line(rule: Rule) -> str:
-    """``IF up in {empty, charger} AND survivor = left THEN Left  (PM 12.3, NM 1.2, IG 2.71)``."""
-    parts = []
-    for p in rule.predicates:
-        parts.append(f"{p.feature} = {p.values[0]}" if len(p.values) == 1
-                     else f"{p.feature} in {{{', '.join(p.values)}}}")
-    cond = " AND ".join(parts) or "TRUE"
-    st = rule.stats
-    return (f"IF {cond} THEN {ACTION_NAMES[rule.action]}  "
-            f"(PM {st['PM']:.1f}, NM {st['NM']:.1f}, IG {st['IG']:.2f})")
-
-
-def to_text(ruleset: RuleSet) -> str:
-    """One line per rule in decision-list order, with RER's statistics; the default rule
-    reads ``IF TRUE THEN a  (default)``."""
-    lines = [rule_line(r) for r in ruleset.body]
-    if ruleset.default is not None:
-        lines.append(f"IF TRUE THEN {ACTION_NAMES[ruleset.default.action]}  (default)")
-    return "".join(line + "\n" for line in lines)

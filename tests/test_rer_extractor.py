@@ -14,7 +14,7 @@ from dzenv.config import EnvConfig
 from extractors import Predicate, Rule, RuleSet, make_extractor
 from extractors.experience import collect_experience
 from extractors.formats import from_json, rule_text, to_json, to_readable
-from extractors.rer import RERExtractor, order_rules, rule_line, to_text
+from extractors.rer import RERExtractor, order_rules
 from extractors.rer_core import LearnedRule
 from extractors.validator import RuleValidator, heldout_states
 
@@ -94,11 +94,10 @@ def test_readable_line_format():
     rule = Rule(2, predicates=(Predicate("up", ("charger", "empty")),
                                Predicate("survivor", ("left",))),
                 stats={"PM": 12.34, "NM": 1.2, "IG": 2.714})
-    assert rule_line(rule) == ("IF up in {empty, charger} AND survivor = left THEN Left  "
-                               "(PM 12.3, NM 1.2, IG 2.71)")
-    assert rule_text(rule).endswith("(support 0, confidence 0.00, PM 12.3, NM 1.2, IG 2.71)")
+    assert rule_text(rule) == ("IF up in {empty, charger} AND survivor = left THEN Left "
+                               "(support 0, confidence 0.00, PM 12.3, NM 1.2, IG 2.71)")
     everything = Rule(0, predicates=(), stats={"PM": 1.0, "NM": 0.0, "IG": 0.5})
-    assert rule_line(everything).startswith("IF TRUE THEN Up")
+    assert rule_text(everything).startswith("IF TRUE THEN Up")
 
 
 def test_order_rules():
@@ -140,7 +139,8 @@ def test_online_rules_of_a_two_level_agent():
 def test_text_of_a_ruleset(trained):
     _, exp = trained
     rules = make_extractor("rer").fit(exp).rules_
-    assert to_text(rules).count("\n") == len(rules)
+    assert to_readable(rules).count("\n") == len(rules)
+    assert "PM " in to_readable(rules).splitlines()[0]
 
 
 @pytest.mark.skipif(not (ROOT / "benchmarks" / "run.py").is_file(),
