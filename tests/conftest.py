@@ -1,6 +1,10 @@
 """Shared fixtures. Keep this small: other parts of the project add theirs here too."""
 
+import os
+import sys
+
 import pytest
+from harness_support import install_plugin, plugin_env
 
 from dzenv.env import DisasterZoneEnv, DZState
 
@@ -22,3 +26,18 @@ def map_env():
         return env
 
     return factory
+
+
+@pytest.fixture(scope="session")
+def plugin(tmp_path_factory):
+    """The stand-in extractors (lookup, majority, failing), on sys.path and PYTHONPATH."""
+    folder = install_plugin(tmp_path_factory.mktemp("plugin"))
+    old_path, old_env = list(sys.path), os.environ.get("PYTHONPATH")
+    sys.path.insert(0, str(folder))
+    os.environ["PYTHONPATH"] = plugin_env(folder)["PYTHONPATH"]
+    yield folder
+    sys.path[:] = old_path
+    if old_env is None:
+        os.environ.pop("PYTHONPATH", None)
+    else:
+        os.environ["PYTHONPATH"] = old_env

@@ -6,7 +6,7 @@ import json
 
 import pandas as pd
 import pytest
-from test_harness_support import plugin, run_cli, timing_free  # noqa: F401
+from harness_support import run_cli, timing_free
 
 from benchmarks.run import main
 
@@ -17,7 +17,7 @@ BASE = ["--preset", "tiny", "--agent", *AGENTS, "--extractor", *EXTRACTORS, "--s
 
 
 @pytest.fixture(scope="module")
-def study(plugin, tmp_path_factory):  # noqa: F811
+def study(plugin, tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
     assert main([*BASE, "--out", str(out)]) == 0
     return out
@@ -98,7 +98,7 @@ def test_other_settings_in_same_folder_refused(study, capsys):
     assert len(err.splitlines()) == 1 and "agent" in err and "budget" in err
 
 
-def test_failing_extractor_is_isolated_and_retried(plugin, tmp_path, capsys):  # noqa: F811
+def test_failing_extractor_is_isolated_and_retried(plugin, tmp_path, capsys):
     args = ["--preset", "tiny", "--agent", "random", "--extractor", "lookup", "failing",
             "--quiet", "--out", str(tmp_path)]
     assert main(args) == 1  # some cells failed
@@ -133,7 +133,7 @@ def test_failing_extractor_is_isolated_and_retried(plugin, tmp_path, capsys):  #
     (["--set", "validator.nosuch=3"], ["nosuch", "n_policy_episodes"]),
     (["--n-seeds", "0"], ["--n-seeds"]),
 ])
-def test_bad_input_exits_2_with_one_line(plugin, tmp_path, capsys, args, words):  # noqa: F811
+def test_bad_input_exits_2_with_one_line(plugin, tmp_path, capsys, args, words):
     code = main(["--agent", "random", "--extractor", "lookup", "--quiet",
                  "--out", str(tmp_path / "o"), *args])
     err = capsys.readouterr().err.strip()
@@ -144,7 +144,7 @@ def test_bad_input_exits_2_with_one_line(plugin, tmp_path, capsys, args, words):
     assert not (tmp_path / "o").exists()  # nothing written before the input is checked
 
 
-def test_unwritable_output_folder(plugin, tmp_path, capsys):  # noqa: F811
+def test_unwritable_output_folder(plugin, tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("")
     code = main(["--agent", "random", "--extractor", "lookup", "--quiet",
@@ -153,7 +153,7 @@ def test_unwritable_output_folder(plugin, tmp_path, capsys):  # noqa: F811
     assert code == 2 and len(err.splitlines()) == 1 and "cannot write" in err
 
 
-def test_ray_missing_says_how_to_install(plugin, tmp_path, capsys, monkeypatch):  # noqa: F811
+def test_ray_missing_says_how_to_install(plugin, tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(__import__("sys").modules, "ray", None)  # import ray -> ImportError
     code = main(["--agent", "random", "--extractor", "lookup", "--executor", "ray",
                  "--out", str(tmp_path)])
@@ -161,14 +161,14 @@ def test_ray_missing_says_how_to_install(plugin, tmp_path, capsys, monkeypatch):
     assert code == 2 and "pip install" in err and len(err.splitlines()) == 1
 
 
-def test_cli_subprocess_bad_input_has_no_traceback(plugin, tmp_path):  # noqa: F811
+def test_cli_subprocess_bad_input_has_no_traceback(plugin, tmp_path):
     result = run_cli(["--agent", "nosuch", "--out", str(tmp_path)], plugin)
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines() == [result.stderr.strip()]
 
 
-def test_list_and_help(plugin, capsys):  # noqa: F811
+def test_list_and_help(plugin, capsys):
     assert main(["--list"]) == 0
     text = capsys.readouterr().out
     for word in ("random", "qtable", "lookup", "dzfake_plugin", "tiny", "small", "thesis"):
@@ -181,7 +181,7 @@ def test_list_and_help(plugin, capsys):  # noqa: F811
         assert word in text
 
 
-def test_every_preset_resolves_for_every_agent(plugin):  # noqa: F811
+def test_every_preset_resolves_for_every_agent(plugin):
     from agents import available_agents
     from benchmarks.config import HarnessError, load_presets, resolve
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from test_harness_support import plugin, timing_free  # noqa: F401
+from harness_support import timing_free
 
 from benchmarks.config import resolve
 from benchmarks.executors import LocalExecutor, RayExecutor
@@ -16,7 +16,7 @@ ray = pytest.importorskip("ray")
 
 
 @pytest.fixture(scope="session")
-def ray_cluster(plugin):  # noqa: F811
+def ray_cluster(plugin):
     # Started once per session (local_mode is gone in Ray 2.6x); the plugin reaches the
     # workers through PYTHONPATH.
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_harness_support import plugin, plugin_env, timing_free  # noqa: F401
+from harness_support import plugin_env, timing_free
 
 from benchmarks.run import main
 
@@ -19,7 +19,7 @@ REPO = Path(__file__).parent.parent
 
 
 @pytest.mark.slow
-def test_resume_after_kill_9(plugin, tmp_path):  # noqa: F811
+def test_resume_after_kill_9(plugin, tmp_path):
     # Each lookup fit sleeps, so the kill lands while later cells are still to run.
     args = [sys.executable, "-m", "benchmarks.run", "--preset", "tiny", "--agent", "random",
             "--extractor", "lookup", "--seeds", "0", "1", "2", "3", "--quiet",
@@ -48,7 +48,7 @@ def test_resume_after_kill_9(plugin, tmp_path):  # noqa: F811
 
 
 @pytest.mark.slow
-def test_jobs_2_matches_jobs_1(plugin, tmp_path):  # noqa: F811
+def test_jobs_2_matches_jobs_1(plugin, tmp_path):
     base = ["--preset", "tiny", "--agent", "random", "qtable", "--extractor", "lookup",
             "--quiet"]
     assert main([*base, "--out", str(tmp_path / "one")]) == 0
@@ -69,7 +69,7 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.slow
-def test_workers_die_with_a_killed_driver(plugin, tmp_path):  # noqa: F811
+def test_workers_die_with_a_killed_driver(plugin, tmp_path):
     # kill -9 of the driver alone (not its group): the pool workers must not go on writing.
     args = [sys.executable, "-m", "benchmarks.run", "--preset", "tiny", "--agent", "random",
             "--extractor", "lookup", "--seeds", "0", "1", "2", "3", "--jobs", "2", "--quiet",

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_harness_support import plugin, plugin_env, timing_free  # noqa: F401
+from harness_support import plugin_env, timing_free
 
 from benchmarks.run import main
 
@@ -194,7 +194,7 @@ def test_subset_rerun_adds_cells_and_report_covers_the_folder(study, tmp_path):
 
 
 # --- warnings reach stderr under --quiet; the report lists skipped plugins ----------------
-def test_broken_plugin_warning_survives_quiet(plugin, tmp_path, capsys, monkeypatch):  # noqa: F811
+def test_broken_plugin_warning_survives_quiet(plugin, tmp_path, capsys, monkeypatch):
     import extractors
 
     broken = tmp_path / "broken"
@@ -276,7 +276,7 @@ def _spawned_children(pid: int) -> list[int]:
 
 
 @pytest.mark.slow
-def test_kill_9_of_one_worker_fails_only_its_group(plugin, tmp_path):  # noqa: F811
+def test_kill_9_of_one_worker_fails_only_its_group(plugin, tmp_path):
     args = [sys.executable, "-m", "benchmarks.run", "--preset", "tiny", "--agent", "random",
             "--extractor", "lookup", "--seeds", "0", "1", "2", "3", "--jobs", "2",
             "--set", "extractors.lookup.delay=4.0", "--out", str(tmp_path)]

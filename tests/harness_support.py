@@ -12,8 +12,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 PLUGIN_MODULE = '''
 import time
 
@@ -94,21 +92,6 @@ class MajorityExtractor(Extractor):
 '''
 PLUGIN_MODULE += MAJORITY
 ENTRY_POINTS += "majority = dzfake_plugin:MajorityExtractor\n"
-
-
-@pytest.fixture(scope="session")
-def plugin(tmp_path_factory):
-    """The stand-in extractors (lookup, majority, failing), on sys.path and PYTHONPATH."""
-    folder = install_plugin(tmp_path_factory.mktemp("plugin"))
-    old_path, old_env = list(sys.path), os.environ.get("PYTHONPATH")
-    sys.path.insert(0, str(folder))
-    os.environ["PYTHONPATH"] = plugin_env(folder)["PYTHONPATH"]
-    yield folder
-    sys.path[:] = old_path
-    if old_env is None:
-        os.environ.pop("PYTHONPATH", None)
-    else:
-        os.environ["PYTHONPATH"] = old_env
 
 
 def timing_free(record):
