@@ -39,7 +39,7 @@ from dzenv.params import OneOf, Real, declared
 from dzenv.world import count_survivors, is_terminal, sample_layout, step_world
 from extractors.formats import RuleFormatError, atomic_write, read_json, to_json
 from extractors.rer import ORDERS, store_ruleset
-from extractors.rer_core import RER_CONSTRAINTS, RERParams, RuleStore
+from extractors.rer_core import RERThresholds, RuleStore
 
 MODES = ("stochastic", "weighted")
 TOP_LEVEL_SEED = 0x7E1  # the top level's generator: default_rng([seed, TOP_LEVEL_SEED])
@@ -47,7 +47,7 @@ RULES_FILE = "rer_rules.json"
 
 
 @declared
-class TwoLevelAgent(QTableAgent):
+class TwoLevelAgent(QTableAgent, RERThresholds):
     """``qtable`` with Sun's RER rule level on top (see the module docstring); every parameter
     of ``qtable`` plus the top level's: ``mode`` ("stochastic" | "weighted"), ``p_rules``,
     ``temperature``, ``w_bottom``, ``w_rules``, ``order`` (decision-list order of
@@ -57,7 +57,7 @@ class TwoLevelAgent(QTableAgent):
     name = "two-level"
     constraints = {
         **QTableAgent.constraints,
-        **{k: c for k, c in RER_CONSTRAINTS.items() if k != "gamma"},
+        **RERThresholds.constraints,
         "mode": OneOf(*MODES), "p_rules": Real(0.0, 1.0),
         "temperature": Real(0.0, open_low=True), "w_bottom": Real(0.0, 1.0),
         "w_rules": Real(0.0, 1.0), "order": OneOf(*ORDERS)}
@@ -67,22 +67,6 @@ class TwoLevelAgent(QTableAgent):
     w_bottom: float = 0.5      # weighted: weight of the scaled Q-values
     w_rules: float = 0.5       # weighted: weight of the rules' success ratios
     order: str = "ratio"
-    t_pos: float = 0.5
-    decay: float = 0.9
-    t_gen: float = 4.0
-    t_shrink: float = 1.0
-    density: float = 0.01
-    deletion: str = "paper"
-    extract_if: str = "new"
-    keep_parent: bool = True
-
-    def _validate(self) -> None:
-        super()._validate()
-        self.rer_params()  # cross-parameter checks (t_shrink <= t_gen)
-
-    def rer_params(self) -> RERParams:
-        names = [k for k in RERParams.__dataclass_fields__ if k != "gamma"]
-        return RERParams(gamma=self.rates["gamma"], **{k: getattr(self, k) for k in names})
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
         return learn_two_level(self, budget, progress)
@@ -128,7 +112,7 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
     the learning curve (``agents.base.CURVE_COLUMNS``) and leaves the Q-table, ``rer_`` and
     ``rer_rules_`` on the agent."""
     agent._check_budget(budget)
-    mode, rer_params = agent.mode, agent.rer_params()
+    mode, rer_params = agent.mode, agent.rer_params(agent.rates["gamma"])
     cfg, p = agent.env_config, agent.rates
     gamma = p["gamma"]
     eps_decay, eps_min = p["epsilon_decay"], p["epsilon_min"]

@@ -27,6 +27,7 @@ from extractors.rer_core import (
     RER_CONSTRAINTS,
     LearnedRule,
     RERParams,
+    RERThresholds,
     RuleStore,
     td_positive,
 )
@@ -35,7 +36,6 @@ from extractors.tree import fit_default
 
 MODES = ("auto", "offline", "online")
 ORDERS = ("ratio", "ig", "confidence", "greedy")
-_PARAM_NAMES = tuple(RERParams.__dataclass_fields__)
 
 
 def order_rules(rules: list[LearnedRule], order: str = "ratio", support=None,
@@ -229,7 +229,7 @@ def replay_arrays(experience: Experience, params: RERParams, max_transitions: in
 
 
 @declared
-class RERExtractor(Extractor):
+class RERExtractor(Extractor, RERThresholds):
     """Sun's RER rules over the named symbolic features; see ``docs/rer.md``."""
 
     name = "rer"
@@ -239,34 +239,22 @@ class RERExtractor(Extractor):
     # The extractor's defaults generalise and build the decision list greedily from agreement
     # with the agent (results/benchmarks/rer_generalisation.md has the sweep); the spec's are
     # one setting away.
-    constraints = {**RER_CONSTRAINTS, "mode": OneOf(*MODES),
-                   "max_transitions": Int(1, none_ok=True), "order": OneOf(*ORDERS),
-                   "min_ig": Real(none_ok=True), "max_rules": Int(1, none_ok=True)}
+    constraints = {**RERThresholds.constraints, "gamma": RER_CONSTRAINTS["gamma"],
+                   "mode": OneOf(*MODES), "max_transitions": Int(1, none_ok=True),
+                   "order": OneOf(*ORDERS), "min_ig": Real(none_ok=True),
+                   "max_rules": Int(1, none_ok=True)}
     mode: str = "auto"
-    t_pos: float = 0.5
-    gamma: float = 0.99
-    decay: float = 0.9
+    gamma: float = 0.99          # the TD test's discount (offline: the agent's is unknown)
     t_gen: float = 1.0
     t_shrink: float = 0.0
-    density: float = 0.01
-    deletion: str = "paper"
-    extract_if: str = "new"
-    keep_parent: bool = True
     max_transitions: int | None = 100_000
     order: str = "greedy"
     min_ig: float | None = None
     max_rules: int | None = None
 
-    def _validate(self) -> None:
-        super()._validate()
-        self._rer_params()  # the cross-parameter checks (t_shrink <= t_gen)
-
-    def _rer_params(self) -> RERParams:
-        return RERParams(**{k: getattr(self, k) for k in _PARAM_NAMES})
-
     def fit(self, experience: Experience) -> RERExtractor:
         self._validate()
-        params = self._rer_params()
+        params = self.rer_params(self.gamma)
         cfg = experience.env_config
         found = online_rules(experience) if self.mode != "offline" else None
         if self.mode == "online" and found is None:

@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from dzenv.features import FEATURES
-from dzenv.params import OneOf, Real
+from dzenv.params import Declared, OneOf, Real, declared
 
 N_FEATURES = len(FEATURES)
 N_ACTIONS = 4
@@ -78,6 +78,33 @@ class RERParams:
 
     def asdict(self) -> dict:
         return asdict(self)
+
+
+THRESHOLDS = tuple(k for k in RERParams.__dataclass_fields__ if k != "gamma")
+
+
+@declared
+class RERThresholds(Declared):
+    """RER's thresholds as declared parameters, with the spec's defaults: the part the ``rer``
+    extractor and the ``two-level`` agent share. The TD test's discount is the owner's
+    (``rer_params(gamma)``)."""
+
+    constraints = {k: RER_CONSTRAINTS[k] for k in THRESHOLDS}
+    t_pos: float = 0.5
+    decay: float = 0.9
+    t_gen: float = 4.0
+    t_shrink: float = 1.0
+    density: float = 0.01
+    deletion: str = "paper"
+    extract_if: str = "new"
+    keep_parent: bool = True
+
+    def _validate(self) -> None:
+        super()._validate()
+        self.rer_params(0.99)  # the checks across thresholds (t_shrink <= t_gen)
+
+    def rer_params(self, gamma: float) -> RERParams:
+        return RERParams(gamma=gamma, **{k: getattr(self, k) for k in THRESHOLDS})
 
 
 def information_gain(pm_a, nm_a, pm_b, nm_b):

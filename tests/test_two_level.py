@@ -78,7 +78,9 @@ def test_parameters_are_flat_and_checked_at_construction():
     assert {"mode", "p_rules", "temperature", "w_bottom", "w_rules", "t_gen"} <= names
     # The bottom level's parameters are the plain table's, one discount for both levels.
     assert set(QTableAgent.param_names()) <= names and "two_level" not in names
-    assert two_level(TINY, gamma=0.9).rer_params().gamma == 0.9
+    agent = two_level(TINY, gamma=0.9)
+    agent.learn(1)
+    assert agent.rer_.params.gamma == 0.9
 
 
 def test_rules_survive_save_and_load(tmp_path):
