@@ -24,15 +24,17 @@ from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from dzenv.batch import StateBatch
 from dzenv.evaluate import EVAL_SEED_BASE
 from dzenv.features import (
-    FEATURE_SIZES,
+    FEATURE_NAMES,
+    code_space,
     feature_code,
     feature_codes,
+    feature_radix,
     symbolic_features,
     symbolic_features_batch,
 )
 from dzenv.keys import key_space_size, pack_key, pack_keys
 from dzenv.layout import parse_map
-from dzenv.params import OneOf, Real, check_int, declared
+from dzenv.params import Names, OneOf, Real, check_int, declared
 from extractors.formats import atomic_path
 
 FAITHFUL_MODES = ("auto", True, False)
@@ -59,8 +61,10 @@ class QTableAgent(Agent):
     """Tabular Q-learning; budget in episodes.
 
     Parameters: ``view="auto"`` ("state" | "features"; auto = "state" in faithful mode, else
-    "features"), ``faithful="auto"`` (True/False; auto = faithful iff rules == "thesis" and the
-    view is not "features"), the rates ``alpha, gamma, epsilon, epsilon_decay, epsilon_min,
+    "features"), ``key_features=None`` (the feature view's key: a list of feature names, all
+    ten when None; states that differ only in features left out share a row),
+    ``faithful="auto"`` (True/False; auto = faithful iff rules == "thesis" and the view is not
+    "features"), the rates ``alpha, gamma, epsilon, epsilon_decay, epsilon_min,
     alpha_decay, alpha_min`` (decays per episode; 1 = off), None by default: ``rates`` then
     takes ``STATE_RATES`` (the thesis's) on the state view and ``FEATURE_RATES`` on the feature
     view; ``zero_rows=False`` (faithful only: store the all-zero row of a state acted on
@@ -82,10 +86,13 @@ class QTableAgent(Agent):
 
     name = "qtable"
     budget_unit = "episodes"
-    constraints = {"view": OneOf(*VIEWS), "faithful": OneOf(*FAITHFUL_MODES),
+    constraints = {"view": OneOf(*VIEWS), "key_features": Names(FEATURE_NAMES),
+                   "faithful": OneOf(*FAITHFUL_MODES),
                    "zero_rows": OneOf(True, False), "alpha": Real(0.0, 1.0, True, True),
                    **{k: Real(0.0, 1.0, none_ok=True) for k in STATE_RATES if k != "alpha"}}
     view: str = "auto"
+    # The feature view's key: these features only (None: all of dzenv.features.FEATURES).
+    key_features: tuple[str, ...] | None = None
     faithful: str | bool = "auto"
     zero_rows: bool = False
     # The rates; None takes the view's (``STATE_RATES`` or ``FEATURE_RATES``): see ``rates``.
@@ -110,9 +117,15 @@ class QTableAgent(Agent):
         if self.zero_rows and not self.is_faithful:
             raise ValueError("zero_rows applies to the thesis-faithful mode only "
                              "(faithful=True, or 'auto' under rules='thesis')")
+        if self.key_features is not None:
+            self.key_features = tuple(self.key_features)  # JSON gives lists
+            if self.key_view != "features":
+                raise ValueError("key_features chooses the feature view's key; the view here "
+                                 f"is {self.key_view!r} (set view='features')")
+        self.radix = feature_radix(self.key_features)
         if self.key_view == "features":
             self.n_battery = 1
-            self.key_space = int(np.prod(FEATURE_SIZES))
+            self.key_space = code_space(self.radix)
         else:
             self.n_battery = 1 if self.is_faithful else cfg.battery_cap + 1
             self.key_space = key_space_size(cfg.n_rows, cfg.n_cols, self.n_battery)
@@ -152,7 +165,7 @@ class QTableAgent(Agent):
         battery = min(max(int(battery), 0), self.env_config.battery_cap)
         if self.key_view == "features":
             return int(feature_code(symbolic_features(grid, int(row), int(col), battery,
-                                                      self.env_config.max_battery)))
+                                                      self.env_config.max_battery), self.radix))
         return int(pack_key(grid, int(row), int(col), battery, self.n_battery))
 
     def table_keys(self) -> np.ndarray:
@@ -194,7 +207,8 @@ class QTableAgent(Agent):
         if self.key_view == "features":
             return feature_codes(symbolic_features_batch(states.grids, states.rows,
                                                          states.cols, b,
-                                                         self.env_config.max_battery))
+                                                         self.env_config.max_battery),
+                                 self.radix)
         return pack_keys(states.grids, states.rows, states.cols, b, self.n_battery)
 
     def action_values(self, states: StateBatch) -> np.ndarray:
@@ -221,6 +235,7 @@ class QTableAgent(Agent):
         world = fast.make_world(cfg, grid, row, col)
         learner = fast.Learner(
             key_view=_VIEW_CODES[self.key_view], n_battery=int(self.n_battery),
+            radix=self.radix,
             faithful=bool(self.is_faithful), zero_rows=bool(self.zero_rows),
             **{k: rates[k] for k in ("alpha", "gamma", "epsilon_decay", "epsilon_min",
                                      "alpha_decay", "alpha_min")})

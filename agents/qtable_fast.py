@@ -42,7 +42,8 @@ VIEW_STATE, VIEW_FEATURES = 0, 1
 World = namedtuple("World", "fixed_grid fixed_row fixed_col use_fixed n_obstacles n_survivors "
                             "n_chargers max_battery max_steps thesis rewards corner battery_cap")
 # The learner's constants (epsilon and alpha travel apart, in ``Rates``: they decay).
-Learner = namedtuple("Learner", "key_view n_battery faithful zero_rows alpha gamma "
+# ``radix``: the feature code's weights (``dzenv.features.feature_radix``; feature view only).
+Learner = namedtuple("Learner", "key_view n_battery radix faithful zero_rows alpha gamma "
                                 "epsilon_decay epsilon_min alpha_decay alpha_min")
 # The hash table (see above); ``train`` returns a new one.
 Table = namedtuple("Table", "slots keys vals count shift")
@@ -148,7 +149,7 @@ def _state_key(world, learner, grid_code, row, col, battery, grid):
     n_cols = grid.shape[1]
     if learner.key_view == VIEW_FEATURES:
         return feature_code(symbolic_features(grid, row, col, min(battery, world.battery_cap),
-                                              world.max_battery))
+                                              world.max_battery), learner.radix)
     b = 0 if learner.n_battery == 1 else min(battery, world.battery_cap)
     return (grid_code * grid.size + row * n_cols + col) * learner.n_battery + b
 

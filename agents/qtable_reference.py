@@ -16,19 +16,20 @@ from agents.base import CURVE_COLUMNS
 from agents.tabular import q_learning
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
-from dzenv.features import FEATURE_SIZES, feature_codes
+from dzenv.features import code_space, feature_codes, feature_radix
 from dzenv.wrappers import StateKeyObservation, SymbolicObservation
 
 
 class FeatureCodeObservation(gym.ObservationWrapper):
     """A ``Discrete`` observation: the mixed-radix code of ``SymbolicObservation``'s features."""
 
-    def __init__(self, env: gym.Env):
+    def __init__(self, env: gym.Env, key_features=None):
         super().__init__(env)
-        self.observation_space = spaces.Discrete(int(np.prod(FEATURE_SIZES)))
+        self.radix = feature_radix(key_features)
+        self.observation_space = spaces.Discrete(code_space(self.radix))
 
     def observation(self, obs):
-        return int(feature_codes(np.asarray(obs)[None])[0])
+        return int(feature_codes(np.asarray(obs)[None], self.radix)[0])
 
 
 def _dz_columns(first: dict, last: dict) -> tuple:
@@ -39,13 +40,15 @@ def train_reference(env_config: EnvConfig, n_episodes: int, seed: int = 0, *,
                     alpha: float = 0.1, gamma: float = 0.99, epsilon: float = 0.1,
                     epsilon_decay: float = 1.0, epsilon_min: float = 0.0,
                     faithful: bool = False, rng: np.random.Generator | None = None,
-                    view: str = "state", alpha_decay: float = 1.0, alpha_min: float = 0.0):
+                    view: str = "state", alpha_decay: float = 1.0, alpha_min: float = 0.0,
+                    key_features=None):
     """Returns ``(q, curve)``: ``q`` maps keys (``view`` "state": packed keys of
-    ``dzenv.keys``, without battery when ``faithful``; "features": feature codes) to float64[4]
+    ``dzenv.keys``, without battery when ``faithful``; "features": feature codes, over
+    ``key_features`` when given) to float64[4]
     Q-vectors; ``curve`` has ``agents.base.CURVE_COLUMNS``."""
     base = DisasterZoneEnv(**env_config.kwargs())
     if view == "features":
-        env = FeatureCodeObservation(SymbolicObservation(base))
+        env = FeatureCodeObservation(SymbolicObservation(base), key_features)
     elif view == "state":
         env = StateKeyObservation(base, with_battery=not faithful)
     else:

@@ -159,7 +159,7 @@ def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
             # Under v1 the battery never exceeds the cap, and above max_battery every level
             # reads "high": the features of the clipped battery are the features of the true one.
             codes2 = symbolic_features(grid, row, col, battery, cfg.max_battery)
-            key2 = int(feature_code(codes2)) if on_features else \
+            key2 = int(feature_code(codes2, agent.radix)) if on_features else \
                 agent.key_of(grid, row, col, min(battery, cap))
             qy = q.get(key2)
             # RER's TD test on the values before this step's update, as Sun's loop orders it.

@@ -152,19 +152,43 @@ FEATURE_SIZES = np.array([len(f.values) for f in FEATURES], dtype=np.int64)
 _RADIX = np.concatenate([[1], np.cumprod(FEATURE_SIZES)[:-1]])
 
 
+def feature_radix(names=None) -> np.ndarray:
+    """Mixed-radix weights of the code over the features ``names`` (all when None), in
+    ``FEATURES`` order; a feature left out weighs 0, so states that differ only there share
+    a code. A ``ValueError`` names an unknown or repeated feature."""
+    if names is None:
+        return _RADIX.copy()
+    names = list(names)
+    unknown = [n for n in names if n not in FEATURE_NAMES]
+    if unknown or len(set(names)) != len(names) or not names:
+        bad = unknown[0] if unknown else (names and max(names, key=names.count))
+        raise ValueError(f"key features must be distinct names among {', '.join(FEATURE_NAMES)}"
+                         f"; got {bad!r}" if names else "key features must not be empty")
+    keep = np.array([f.name in names for f in FEATURES])
+    radix = np.concatenate([[1], np.cumprod(np.where(keep, FEATURE_SIZES, 1))[:-1]])
+    return np.where(keep, radix, 0).astype(np.int64)
+
+
+def code_space(radix: np.ndarray) -> int:
+    """How many codes a ``feature_radix`` spans."""
+    return int(np.prod(np.where(np.asarray(radix) > 0, FEATURE_SIZES, 1)))
+
+
 @njit(cache=True)
-def feature_code(features):
+def feature_code(features, radix=_RADIX):
     """``feature_codes`` of one feature vector, for compiled loops (the feature-keyed Q-table)."""
     code = 0
-    for i in range(features.size - 1, -1, -1):
-        code = code * FEATURE_SIZES[i] + features[i]
+    for i in range(features.size):
+        code += features[i] * radix[i]
     return code
 
 
-def feature_codes(features: np.ndarray) -> np.ndarray:
-    """One integer per feature row (mixed radix): millions of states share a few thousand rows,
-    so whatever depends on the features alone can be computed once per distinct code."""
-    return (np.asarray(features, dtype=np.int64) * _RADIX).sum(axis=1)
+def feature_codes(features: np.ndarray, radix: np.ndarray | None = None) -> np.ndarray:
+    """One integer per feature row (mixed radix; over a subset of the features with a
+    ``feature_radix``): millions of states share a few thousand rows, so whatever depends on
+    the features alone can be computed once per distinct code."""
+    return (np.asarray(features, dtype=np.int64) * (_RADIX if radix is None else radix)).sum(
+        axis=1)
 
 
 def decode_codes(codes: np.ndarray) -> np.ndarray:

@@ -133,6 +133,25 @@ class IntList:
                              f"got {value!r}")
 
 
+@dataclass(frozen=True)
+class Names:
+    """A non-empty list or tuple of distinct names out of ``allowed`` (or None)."""
+
+    allowed: tuple[str, ...]
+    none_ok: bool = True
+
+    def check(self, name, value):
+        if value is None and self.none_ok:
+            return
+        ok = isinstance(value, (list, tuple)) and len(value) > 0 and \
+            all(isinstance(v, str) and v in self.allowed for v in value) and \
+            len(set(value)) == len(value)
+        if not ok:
+            extra = " (or null)" if self.none_ok else ""
+            raise ValueError(f"{name} must be a list of distinct names out of "
+                             f"{', '.join(self.allowed)}{extra}, got {value!r}")
+
+
 def parameter_fields(cls) -> list[dataclasses.Field]:
     """The declared parameters of ``cls``: its keyword-only dataclass fields."""
     return [f for f in dataclasses.fields(cls) if f.init and f.kw_only]

@@ -41,16 +41,21 @@ def test_fast_and_reference_agree(rules, faithful):
     pd.testing.assert_frame_equal(curve, ref_curve, check_dtype=False)
 
 
-@pytest.mark.parametrize("rules", ["v1", "thesis"])
-def test_fast_and_reference_agree_on_the_feature_view(rules):
+SUBSET = ("up", "down", "left", "right", "here", "battery", "survivor_path", "charger_path")
+
+
+@pytest.mark.parametrize("rules, key_features", [("v1", None), ("thesis", None),
+                                                 ("v1", SUBSET)])
+def test_fast_and_reference_agree_on_the_feature_view(rules, key_features):
     cfg = EnvConfig(rules=rules)
     rates = dict(alpha=0.3, gamma=0.95, epsilon=0.3, epsilon_decay=0.995, epsilon_min=0.05,
                  alpha_decay=0.99, alpha_min=0.02)
-    agent = QTableAgent(cfg, seed=7, view="features", **rates)
+    agent = QTableAgent(cfg, seed=7, view="features", key_features=key_features, **rates)
     assert agent.key_view == "features" and not agent.is_faithful
     curve = agent.learn(300)
-    q, ref_curve = train_reference(cfg, 300, seed=7, view="features", **rates)
-    assert len(q) > 500
+    q, ref_curve = train_reference(cfg, 300, seed=7, view="features", key_features=key_features,
+                                   **rates)
+    assert len(q) > (200 if key_features else 500)
     assert_same_table(agent, q)
     pd.testing.assert_frame_equal(curve, ref_curve, check_dtype=False)
 
@@ -65,6 +70,24 @@ def test_agree_on_fixed_layout_with_epsilon_decay(view):
     q, ref = train_reference(cfg, 400, seed=1, view=view, **rates)
     assert_same_table(agent, q)
     pd.testing.assert_frame_equal(curve, ref, check_dtype=False)
+
+
+def test_a_key_on_fewer_features_merges_the_states_that_differ_elsewhere():
+    agent = QTableAgent(EnvConfig(), view="features", key_features=list(SUBSET))
+    assert agent.key_features == SUBSET and agent.key_space == 360_000
+    # Two feature rows that differ only in the Manhattan directions, which the key leaves out.
+    rows = np.array([[0, 0, 4, 0, 0, 2, 3, 3, 3, 3], [0, 0, 4, 0, 0, 5, 4, 3, 3, 3]])
+    assert len(set(feature_codes(rows, agent.radix).tolist())) == 1
+    assert len(set(feature_codes(rows).tolist())) == 2
+    # A state's row is the code of its kept features.
+    states = StateBatch.from_maps(["A . S .\n. X . .\n. . . C\n. . . ."], [20])
+    assert agent.state_keys(states)[0] == feature_codes(states.symbolic(20), agent.radix)[0]
+    with pytest.raises(ValueError, match="key_features must be a list of distinct names"):
+        QTableAgent(EnvConfig(), key_features=["up", "up"])
+    with pytest.raises(ValueError, match="key_features must be a list of distinct names"):
+        QTableAgent(EnvConfig(), key_features=["north"])
+    with pytest.raises(ValueError, match="key_features chooses the feature view's key"):
+        QTableAgent(EnvConfig(), view="state", key_features=["up"])
 
 
 def test_same_seed_same_table_and_curve():
