@@ -34,7 +34,7 @@ from dzenv.features import (
 )
 from dzenv.keys import key_space_size, pack_key, pack_keys
 from dzenv.layout import parse_map
-from dzenv.params import Names, OneOf, Real, check_int, declared
+from dzenv.params import AutoOr, Names, OneOf, Real, check_int, declared
 from extractors.formats import atomic_path
 
 FAITHFUL_MODES = ("auto", True, False)
@@ -45,6 +45,12 @@ _VIEW_CODES = {"state": fast.VIEW_STATE, "features": fast.VIEW_FEATURES}
 # A feature table holds thousands of rows: reserve little and let it double when it must.
 _FEATURE_RESERVE = 1 << 16
 
+# The feature view's key by default: every symbolic feature but the Manhattan directions to
+# the nearest survivor and charger, which the path directions supersede. On the thesis preset
+# (v1, 1,000,500 episodes) the smaller key (360,000 codes instead of 12,960,000) learns a
+# policy of higher return and rescue: results/benchmarks/qtable_features.md.
+KEY_FEATURES = ("up", "down", "left", "right", "here", "battery", "survivor_path",
+                "charger_path")
 # The thesis's learner: the rates of the state view (the faithful baseline).
 STATE_RATES = {"alpha": 0.1, "gamma": 0.99, "epsilon": 0.1, "epsilon_decay": 1.0,
                "epsilon_min": 0.0, "alpha_decay": 1.0, "alpha_min": 0.0}
@@ -61,8 +67,9 @@ class QTableAgent(Agent):
     """Tabular Q-learning; budget in episodes.
 
     Parameters: ``view="auto"`` ("state" | "features"; auto = "state" in faithful mode, else
-    "features"), ``key_features=None`` (the feature view's key: a list of feature names, all
-    ten when None; states that differ only in features left out share a row),
+    "features"), ``key_features="auto"`` (the feature view's key: a list of feature names;
+    "auto" is ``KEY_FEATURES``, None all ten; states that differ only in features left out
+    share a row),
     ``faithful="auto"`` (True/False; auto = faithful iff rules == "thesis" and the view is not
     "features"), the rates ``alpha, gamma, epsilon, epsilon_decay, epsilon_min,
     alpha_decay, alpha_min`` (decays per episode; 1 = off), None by default: ``rates`` then
@@ -86,13 +93,13 @@ class QTableAgent(Agent):
 
     name = "qtable"
     budget_unit = "episodes"
-    constraints = {"view": OneOf(*VIEWS), "key_features": Names(FEATURE_NAMES),
+    constraints = {"view": OneOf(*VIEWS), "key_features": AutoOr(Names(FEATURE_NAMES)),
                    "faithful": OneOf(*FAITHFUL_MODES),
                    "zero_rows": OneOf(True, False), "alpha": Real(0.0, 1.0, True, True),
                    **{k: Real(0.0, 1.0, none_ok=True) for k in STATE_RATES if k != "alpha"}}
     view: str = "auto"
-    # The feature view's key: these features only (None: all of dzenv.features.FEATURES).
-    key_features: tuple[str, ...] | None = None
+    # The feature view's key: these features only ("auto": KEY_FEATURES; None: all ten).
+    key_features: str | tuple[str, ...] | None = "auto"
     faithful: str | bool = "auto"
     zero_rows: bool = False
     # The rates; None takes the view's (``STATE_RATES`` or ``FEATURE_RATES``): see ``rates``.
@@ -117,12 +124,14 @@ class QTableAgent(Agent):
         if self.zero_rows and not self.is_faithful:
             raise ValueError("zero_rows applies to the thesis-faithful mode only "
                              "(faithful=True, or 'auto' under rules='thesis')")
-        if self.key_features is not None:
+        if isinstance(self.key_features, list):
             self.key_features = tuple(self.key_features)  # JSON gives lists
-            if self.key_view != "features":
-                raise ValueError("key_features chooses the feature view's key; the view here "
-                                 f"is {self.key_view!r} (set view='features')")
-        self.radix = feature_radix(self.key_features)
+        if self.key_features != "auto" and self.key_view != "features":
+            raise ValueError("key_features chooses the feature view's key; the view here is "
+                             f"{self.key_view!r} (set view='features', or leave key_features "
+                             "'auto')")
+        self.radix = feature_radix(KEY_FEATURES if self.key_features == "auto"
+                                   else self.key_features)
         if self.key_view == "features":
             self.n_battery = 1
             self.key_space = code_space(self.radix)

@@ -13,6 +13,7 @@ import pandas as pd
 from gymnasium import spaces
 
 from agents.base import CURVE_COLUMNS
+from agents.qtable import KEY_FEATURES
 from agents.tabular import q_learning
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
@@ -41,14 +42,15 @@ def train_reference(env_config: EnvConfig, n_episodes: int, seed: int = 0, *,
                     epsilon_decay: float = 1.0, epsilon_min: float = 0.0,
                     faithful: bool = False, rng: np.random.Generator | None = None,
                     view: str = "state", alpha_decay: float = 1.0, alpha_min: float = 0.0,
-                    key_features=None):
+                    key_features="auto"):
     """Returns ``(q, curve)``: ``q`` maps keys (``view`` "state": packed keys of
-    ``dzenv.keys``, without battery when ``faithful``; "features": feature codes, over
-    ``key_features`` when given) to float64[4]
+    ``dzenv.keys``, without battery when ``faithful``; "features": feature codes over
+    ``key_features``, as ``QTableAgent``'s: "auto" its ``KEY_FEATURES``, None all) to float64[4]
     Q-vectors; ``curve`` has ``agents.base.CURVE_COLUMNS``."""
     base = DisasterZoneEnv(**env_config.kwargs())
     if view == "features":
-        env = FeatureCodeObservation(SymbolicObservation(base), key_features)
+        keep = KEY_FEATURES if key_features == "auto" else key_features
+        env = FeatureCodeObservation(SymbolicObservation(base), keep)
     elif view == "state":
         env = StateKeyObservation(base, with_battery=not faithful)
     else:

@@ -123,8 +123,9 @@ def check_value(where: str, value, default):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         value = float(value) if ok else value
     elif isinstance(default, str):
-        # String parameters are often modes next to booleans ("auto" | true | false).
-        ok = isinstance(value, (str, bool))
+        # String parameters are often modes next to booleans ("auto" | true | false) or to a
+        # list ("auto" | a list of names); the class's constraints have the last word.
+        ok = isinstance(value, (str, bool, list))
     elif isinstance(default, dict):
         ok = isinstance(value, dict)
     elif isinstance(default, (list, tuple)):

@@ -152,6 +152,22 @@ class Names:
                              f"{', '.join(self.allowed)}{extra}, got {value!r}")
 
 
+@dataclass(frozen=True)
+class AutoOr:
+    """``"auto"`` or what ``inner`` allows."""
+
+    inner: Any
+
+    def check(self, name, value):
+        if isinstance(value, str) and value == "auto":
+            return
+        try:
+            self.inner.check(name, value)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace(f"{name} must be", f"{name} must be 'auto' or",
+                                              1)) from None
+
+
 def parameter_fields(cls) -> list[dataclasses.Field]:
     """The declared parameters of ``cls``: its keyword-only dataclass fields."""
     return [f for f in dataclasses.fields(cls) if f.init and f.kw_only]

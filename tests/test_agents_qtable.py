@@ -82,10 +82,13 @@ def test_a_key_on_fewer_features_merges_the_states_that_differ_elsewhere():
     # A state's row is the code of its kept features.
     states = StateBatch.from_maps(["A . S .\n. X . .\n. . . C\n. . . ."], [20])
     assert agent.state_keys(states)[0] == feature_codes(states.symbolic(20), agent.radix)[0]
-    with pytest.raises(ValueError, match="key_features must be a list of distinct names"):
+    with pytest.raises(ValueError, match="key_features must be 'auto' or a list of distinct"):
         QTableAgent(EnvConfig(), key_features=["up", "up"])
-    with pytest.raises(ValueError, match="key_features must be a list of distinct names"):
+    with pytest.raises(ValueError, match="key_features must be 'auto' or a list of distinct"):
         QTableAgent(EnvConfig(), key_features=["north"])
+    # By default the key leaves out the Manhattan directions.
+    assert QTableAgent(EnvConfig()).key_space == 360_000
+    assert QTableAgent(EnvConfig(), key_features=None).key_space == 12_960_000
     with pytest.raises(ValueError, match="key_features chooses the feature view's key"):
         QTableAgent(EnvConfig(), view="state", key_features=["up"])
 
@@ -206,7 +209,7 @@ def test_feature_key_is_the_code_of_the_symbolic_view():
             s = env.unwrapped.get_state()
             raws.append({"grid": s.grid, "agent": np.array(s.agent_pos),
                          "battery": np.array([s.battery])})
-            codes.append(int(feature_codes(obs[None])[0]))
+            codes.append(int(feature_codes(obs[None], agent.radix)[0]))
             assert agent.key_of(s.grid, *s.agent_pos, s.battery) == codes[-1]
             obs, _, term, trunc, _ = env.step(int(rng.integers(0, 4)))
             if term or trunc:
