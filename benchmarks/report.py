@@ -38,6 +38,12 @@ GLOSSARY = {
     "valid_pct": ("(rule, state) pairs whose action, applied once, rescues or moves without "
                   "hitting an obstacle (the thesis's measure)", "%", "higher"),
     "obstacle_pct": ("(rule, state) pairs whose action walks into an obstacle", "%", "lower"),
+    "valid_pct_reachable": ("valid_pct on the pairs whose state has a survivor a walk around "
+                            "obstacles reaches (where none is left to reach, a return-"
+                            "maximising agent camps on a charger by bumping: static by design)",
+                            "%", "higher"),
+    "reachable_pairs_pct": ("share of the validity pairs whose state has a survivor left to "
+                            "reach", "%", ""),
     "static_pct": ("(rule, state) pairs whose action leaves grid and position unchanged "
                    "(a border bump)", "%", "lower"),
     "fidelity": ("agreement of the rules' decision with the agent's greedy action, on "

@@ -24,6 +24,7 @@ import dzenv
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.evaluate import eval_seed, evaluate_agent, evaluate_policy
+from dzenv.features import FEATURE_NAMES
 from dzenv.keys import unpack_key
 from dzenv.rollout import episode_cap
 from dzenv.world import DEFAULT_REWARDS, step_world
@@ -55,6 +56,10 @@ RECORD_KEYS = (
     # (the pre-default figure); the agent's exploring policy (epsilon 0.05 or PPO's sampling).
     "fidelity_weighted", "rules_default_pct", "rules_fallback_rescue_rate",
     "agent_explore_rescue_rate",
+    # Validity on the pairs whose state has a survivor left that a walk can reach. Where none is
+    # left to reach, a return-maximising agent camps on a charger by bumping (each bump costs
+    # the move penalty only, a step away and back more): a static violation by design.
+    "valid_pct_reachable", "reachable_pairs_pct",
 )
 # The keys that need episodes played (NaN with ``score(..., policy=False)``).
 POLICY_KEYS = ("rules_mean_return", "rules_rescue_rate", "rules_success_rate",
@@ -146,8 +151,22 @@ def validity_of(ruleset: RuleSet, *, rules: str = "v1", max_battery: int = 20,
     counts = np.bincount(cats, minlength=3)
     n = int(counts.sum())
     pct = (lambda k: 100.0 * counts[k] / n) if n else (lambda k: math.nan)
+    reach = _survivor_reachable(keys, ruleset.n_rows, ruleset.n_cols, max_battery)
+    n_reach = int(reach.sum())
     return {"valid_pct": float(pct(VALID)), "obstacle_pct": float(pct(OBSTACLE)),
-            "static_pct": float(pct(STATIC)), "n_pairs": n}
+            "static_pct": float(pct(STATIC)), "n_pairs": n,
+            "valid_pct_reachable": 100.0 * float((cats[reach] == VALID).mean()) if n_reach
+            else math.nan,
+            "reachable_pairs_pct": 100.0 * n_reach / n if n else math.nan}
+
+
+def _survivor_reachable(keys, n_rows: int, n_cols: int, max_battery: int) -> np.ndarray:
+    """Per grid + position key: does a walk around obstacles reach a survivor (the symbolic
+    feature ``survivor_path`` is not "none")?"""
+    if len(keys) == 0:
+        return np.zeros(0, dtype=bool)
+    states = StateBatch.from_keys(np.asarray(keys, dtype=np.int64), n_rows, n_cols, 1)
+    return states.symbolic(max_battery)[:, FEATURE_NAMES.index("survivor_path")] != 0
 
 
 def validity(ruleset: RuleSet, env_config: EnvConfig, states: StateBatch | None = None,
@@ -327,7 +346,9 @@ class RuleValidator:
         fc = fidelity_coverage(ruleset, states, agent_actions, weights)
         rec = {"valid_pct": v["valid_pct"], "obstacle_pct": v["obstacle_pct"],
                "static_pct": v["static_pct"], "validity_pairs": v["n_pairs"],
-               **fc, "heldout_states": len(states)}
+               **fc, "heldout_states": len(states),
+               "valid_pct_reachable": v["valid_pct_reachable"],
+               "reachable_pairs_pct": v["reachable_pairs_pct"]}
         for order, suffix in (("thesis", "thesis_order"), ("obstacle-first", "obstacle_first")):
             for name in ("valid_pct", "obstacle_pct", "static_pct"):
                 rec[f"{name}_{suffix}"] = both[order][name]

@@ -75,15 +75,17 @@ THEN Down
 def test_hand_made_file_known_percentages_both_rule_sets():
     rs = parse_thesis_text(HAND_FILE)
     # v1: an obstacle hit leaves the agent in place; obstacle-first still counts it as a hit.
+    # S1 and S2 have a survivor a walk reaches, S3 none: 3 of the 5 pairs, one of them valid.
+    reach = {"valid_pct_reachable": pytest.approx(100 / 3), "reachable_pairs_pct": 60.0}
     assert validity_of(rs, rules="v1") == {"valid_pct": 40.0, "obstacle_pct": 40.0,
-                                           "static_pct": 20.0, "n_pairs": 5}
+                                           "static_pct": 20.0, "n_pairs": 5, **reach}
     # The thesis's listing checks "state changed" first: under v1 a bump is then static.
     assert validity_of(rs, rules="v1", order="thesis") == {
-        "valid_pct": 40.0, "obstacle_pct": 0.0, "static_pct": 60.0, "n_pairs": 5}
+        "valid_pct": 40.0, "obstacle_pct": 0.0, "static_pct": 60.0, "n_pairs": 5, **reach}
     # Thesis rules: the agent walks onto the obstacle, so both orders agree.
     for order in ("obstacle-first", "thesis"):
         assert validity_of(rs, rules="thesis", order=order) == {
-            "valid_pct": 40.0, "obstacle_pct": 40.0, "static_pct": 20.0, "n_pairs": 5}
+            "valid_pct": 40.0, "obstacle_pct": 40.0, "static_pct": 20.0, "n_pairs": 5, **reach}
 
 
 def keys_of(*layouts):
@@ -157,8 +159,11 @@ def test_predicate_rules_use_the_first_firing_rule_and_distinct_states():
     # State 1 twice counts once; state 2 fires rule 1 (Up into the wall); state 3 no rule.
     assert sorted(zip(owners.tolist(), actions.tolist(), strict=True)) == [(0, 3), (1, 0)]
     cfg = EnvConfig(size=2, n_obstacles=0, n_survivors=1, n_chargers=0)
-    assert validity(rs, cfg, states=states) == {"valid_pct": 0.0, "obstacle_pct": 50.0,
-                                                "static_pct": 50.0, "n_pairs": 2}
+    got = validity(rs, cfg, states=states)
+    assert {k: got[k] for k in ("valid_pct", "obstacle_pct", "static_pct", "n_pairs")} == \
+        {"valid_pct": 0.0, "obstacle_pct": 50.0, "static_pct": 50.0, "n_pairs": 2}
+    # Neither state has a survivor: no pair to measure validity-where-reachable on.
+    assert got["reachable_pairs_pct"] == 0.0 and math.isnan(got["valid_pct_reachable"])
     with pytest.raises(ValueError, match="evaluation states"):
         validity(rs, cfg)
     with pytest.raises(ValueError, match="4x4"):
