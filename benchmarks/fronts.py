@@ -31,8 +31,11 @@ from extractors.formats import atomic_path, atomic_write
 
 FIDELITY_GOAL = 0.95
 RESCUE_GOAL = 0.90
+# The rule budgets the goals come with (issue 10): rescue with 16 rules, fidelity with 64.
+RESCUE_BUDGET, FIDELITY_BUDGET = 16, 64
 DEFAULT_SIZES = (4, 8, 16, 32, 64, 128, 256)
-ROW_KEYS = ("valid_pct", "obstacle_pct", "static_pct", "fidelity", "fidelity_weighted",
+ROW_KEYS = ("valid_pct", "obstacle_pct", "static_pct", "valid_pct_reachable",
+            "reachable_pairs_pct", "fidelity", "fidelity_weighted",
             "coverage", "rules_rescue_rate", "rules_default_pct", "rules_fallback_rescue_rate",
             "agent_rescue_rate", "n_rules", "n_conditions", "extraction_seconds")
 
@@ -104,8 +107,10 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
     for (agent, ext, size), g in rows.groupby(["agent", "extractor", "max_rules"]):
         rec = {"agent": agent, "extractor": ext, "max_rules": int(size), "n_seeds": len(g)}
         for key in ("n_rules", "fidelity", "fidelity_weighted", "rules_rescue_rate",
-                    "rescue_share", "agent_rescue_rate", "valid_pct", "rules_default_pct"):
-            values = g[key].to_numpy(dtype=float)
+                    "rescue_share", "agent_rescue_rate", "valid_pct", "valid_pct_reachable",
+                    "rules_default_pct"):
+            # Rows written before a key existed read NaN.
+            values = g[key].to_numpy(dtype=float) if key in g else np.full(len(g), np.nan)
             _, lo, hi = bootstrap_ci(values, seed=0)
             rec.update({key: float(np.nanmean(values)), f"{key}_lo": lo, f"{key}_hi": hi})
         out.append(rec)
@@ -177,12 +182,14 @@ def write_summary(rows: pd.DataFrame, out: Path, command: str) -> pd.DataFrame:
             lines.append("None reaches it.")
         else:
             lines.append("| agent | extractor | max_rules | rules | weighted fidelity | "
-                         "rescue share | valid % |\n|---|---|---|---|---|---|---|")
+                         "rescue share | valid % | valid % where a survivor is reachable |\n"
+                         "|---|---|---|---|---|---|---|---|")
             for r in best.itertuples():
                 lines.append(f"| {r.agent} | {r.extractor} | {r.max_rules} | {r.n_rules:.1f} | "
                              f"{r.fidelity_weighted:.3f} | {r.rescue_share:.3f} | "
-                             f"{r.valid_pct:.1f} |")
+                             f"{r.valid_pct:.1f} | {r.valid_pct_reachable:.1f} |")
         lines.append("")
+    lines += goals_section(summary)
     lines.append("## Every point\n\n| agent | extractor | max_rules | rules | fidelity | "
                  "weighted fidelity | rules rescue | agent rescue | rescue share | valid % | "
                  "default % | seeds |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -194,6 +201,27 @@ def write_summary(rows: pd.DataFrame, out: Path, command: str) -> pd.DataFrame:
                      f"{r.n_seeds} |")
     atomic_write(out / "fronts.md", ["\n".join(lines) + "\n"])
     return summary
+
+
+def goals_section(summary: pd.DataFrame) -> list[str]:
+    """Per agent and extractor, the best point within each rule budget of the goals: rescue
+    share with at most 16 rules, weighted fidelity with at most 64, and their validity."""
+    lines = [f"## Within the goals' budgets (rescue share at <= {RESCUE_BUDGET} rules, weighted "
+             f"fidelity at <= {FIDELITY_BUDGET})\n",
+             "| agent | extractor | best rescue share (max_rules) | its valid % | best weighted "
+             "fidelity (max_rules) | its valid % | its valid % where reachable |\n"
+             "|---|---|---|---|---|---|---|"]
+    for (agent, ext), g in summary.groupby(["agent", "extractor"]):
+        small = g[g["max_rules"] <= RESCUE_BUDGET]
+        mid = g[g["max_rules"] <= FIDELITY_BUDGET]
+        if small.empty or mid.empty:
+            continue
+        r = small.loc[small["rescue_share"].idxmax()]
+        f = mid.loc[mid["fidelity_weighted"].idxmax()]
+        lines.append(f"| {agent} | {ext} | {r.rescue_share:.3f} ({r.max_rules}) | "
+                     f"{r.valid_pct:.1f} | {f.fidelity_weighted:.3f} ({f.max_rules}) | "
+                     f"{f.valid_pct:.1f} | {f.valid_pct_reachable:.1f} |")
+    return lines + [""]
 
 
 def _positive(text: str) -> int:

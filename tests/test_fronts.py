@@ -25,7 +25,12 @@ def test_fronts_on_a_tiny_study(tmp_path, capsys):
         assert 0.0 <= row["fidelity_weighted"] <= 1.0 and 0.0 <= row["rules_rescue_rate"] <= 1.0
     summary = pd.read_csv(out / "fronts.csv")
     assert set(summary["max_rules"]) == {2, 4} and (summary["n_seeds"] == 1).all()
-    assert "Smallest rule set" in (out / "fronts.md").read_text()
+    md = (out / "fronts.md").read_text()
+    assert "Smallest rule set" in md and "Within the goals' budgets" in md
+    # Both extractors have a point within both budgets (sizes 2 and 4 <= 16 <= 64).
+    goals = md.split("Within the goals' budgets")[1]
+    assert goals.count("| qtable | ") == 2
+    assert {"valid_pct_reachable", "reachable_pairs_pct"} <= set(json.loads(rows[0].read_text()))
     assert (out / "fronts.png").read_bytes()[:4] == b"\x89PNG"
     # A rerun finds every row done and changes none of them.
     before = {p: p.read_text() for p in rows}
