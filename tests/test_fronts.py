@@ -28,7 +28,7 @@ def test_fronts_on_a_tiny_study(tmp_path, capsys):
     md = (out / "fronts.md").read_text()
     assert "Smallest rule set" in md and "Within the goals' budgets" in md
     # Both extractors have a point within both budgets (sizes 2 and 4 <= 16 <= 64).
-    goals = md.split("Within the goals' budgets")[1]
+    goals = md.split("Within the goals' budgets")[1].split("## Every point")[0]
     assert goals.count("| qtable | ") == 2
     assert {"valid_pct_reachable", "reachable_pairs_pct"} <= set(json.loads(rows[0].read_text()))
     assert (out / "fronts.png").read_bytes()[:4] == b"\x89PNG"
