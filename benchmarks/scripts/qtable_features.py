@@ -20,7 +20,9 @@ import time
 import numpy as np
 
 from agents import make_agent
+from agents.oracle import OracleAgent
 from benchmarks.config import parse_value
+from benchmarks.scripts.ceilings import normalised_return
 from benchmarks.stats import bootstrap_ci
 from dzenv.config import EnvConfig
 from dzenv.evaluate import evaluate_policy
@@ -59,7 +61,16 @@ def run_seed(cfg, seed, episodes, params, eval_episodes, checkpoints) -> dict:
     return {"seed": seed, "train_s": train_s, "rows": agent.n_states,
             "greedy": greedy["rescue_rate"], "greedy_return": greedy["mean_return"],
             "eps": noisy["rescue_rate"], "eps_return": noisy["mean_return"],
-            "checkpoints": marks, "view": agent.view}
+            "checkpoints": marks, "view": agent.key_view}
+
+
+def floor_and_ceiling(cfg, seed, eval_episodes) -> tuple[float, float]:
+    """Random play's and the return-objective oracle's mean return on the seed's layouts."""
+    rand = evaluate_policy(make_agent("random", cfg, seed=seed).predict, cfg, eval_episodes,
+                           seed=seed)["mean_return"]
+    best = evaluate_policy(OracleAgent(cfg, objective="return").predict, cfg, eval_episodes,
+                           seed=seed)["mean_return"]
+    return rand, best
 
 
 def main(argv=None) -> int:
@@ -68,6 +79,9 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=None,
                     help="training episodes (default: the thesis preset's qtable budget)")
     ap.add_argument("--rules", choices=["v1", "thesis"], default="v1")
+    ap.add_argument("--normalise", action="store_true",
+                    help="also play random and the return-objective oracle on each seed's "
+                         "layouts and print the normalised return (0 random, 1 the best)")
     ap.add_argument("--eval-episodes", type=int, default=1000)
     ap.add_argument("--checkpoints", type=int, default=1)
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -97,24 +111,33 @@ def main(argv=None) -> int:
         return 2
     print(f"qtable {params or '(class defaults)'}, {args.episodes:,} episodes, rules "
           f"{args.rules}, {args.eval_episodes} held-out layouts per seed")
+    norm_head = " greedy norm. return | eps 0.05 norm. return |" if args.normalise else ""
     print("| seed | view | train s | rows | greedy rescue | eps 0.05 rescue | greedy return | "
-          "eps 0.05 return | greedy at checkpoints |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          f"eps 0.05 return |{norm_head} greedy at checkpoints |")
+    print("|---|---|---|---|---|---|---|---|" + ("---|---|" if args.normalise else "") + "---|")
     recs = []
     for seed in args.seeds:
         r = run_seed(cfg, seed, args.episodes, params, args.eval_episodes, args.checkpoints)
+        norms = ""
+        if args.normalise:
+            rand, best = floor_and_ceiling(cfg, seed, args.eval_episodes)
+            r["greedy_norm"] = float(normalised_return(r["greedy_return"], rand, best))
+            r["eps_norm"] = float(normalised_return(r["eps_return"], rand, best))
+            norms = f" {r['greedy_norm']:.3f} | {r['eps_norm']:.3f} |"
         recs.append(r)
         marks = " ".join(f"{m:.3f}" for m in r["checkpoints"]) or "-"
         print(f"| {seed} | {r['view']} | {r['train_s']:.1f} | {r['rows']:,} | "
               f"{r['greedy']:.3f} | {r['eps']:.3f} | {r['greedy_return']:.1f} | "
-              f"{r['eps_return']:.1f} | {marks} |", flush=True)
+              f"{r['eps_return']:.1f} |{norms} {marks} |", flush=True)
     cells = []
-    for name in ("train_s", "greedy", "eps", "greedy_return", "eps_return"):
+    names = ["train_s", "greedy", "eps", "greedy_return", "eps_return"]
+    for name in names + (["greedy_norm", "eps_norm"] if args.normalise else []):
         point, low, high = bootstrap_ci([r[name] for r in recs])
         digits = 1 if name in ("train_s", "greedy_return", "eps_return") else 3
         cells.append(f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]")
+    norms = f" {cells[5]} | {cells[6]} |" if args.normalise else ""
     print(f"| mean [95% CI] | | {cells[0]} | | {cells[1]} | {cells[2]} | {cells[3]} | "
-          f"{cells[4]} | |")
+          f"{cells[4]} |{norms} |")
     return 0
 
 
