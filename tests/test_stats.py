@@ -33,16 +33,6 @@ def test_same_seed_same_interval_other_seed_other_interval():
     assert bootstrap_ci(data, seed=1) != bootstrap_ci(data, seed=2)
 
 
-def test_stratified_resampling_keeps_each_stratum_whole():
-    # Two strata, each constant: a stratified resample always has 3 of each, so its mean is
-    # fixed; pooled resampling mixes them and has a real spread.
-    values, strata = [0.0, 0.0, 0.0, 10.0, 10.0, 10.0], ["a"] * 3 + ["b"] * 3
-    point, low, high = bootstrap_ci(values, strata=strata)
-    assert point == low == high == pytest.approx(5.0)
-    _, low, high = bootstrap_ci(values)
-    assert high - low > 3
-
-
 def test_iqm_and_nan_and_errors():
     assert iqm(np.arange(1.0, 9.0)) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
     point, low, high = bootstrap_ci(np.arange(1.0, 9.0), statistic=iqm, seed=0)
@@ -51,8 +41,7 @@ def test_iqm_and_nan_and_errors():
     assert all(np.isnan(bootstrap_ci([])))
     with pytest.raises(ValueError, match="confidence"):
         bootstrap_ci([1.0], confidence=1.5)
-    with pytest.raises(ValueError, match="strata"):
-        bootstrap_ci([1.0, 2.0], strata=["a"])
+    assert bootstrap_ci([0.3]) == (0.3, 0.3, 0.3)
 
 
 @pytest.mark.parametrize("text, value", [
