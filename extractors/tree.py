@@ -32,6 +32,24 @@ COLUMNS = tuple((j, v) for j, f in enumerate(FEATURES) for v in range(len(f.valu
 VIPER_OFFSET = 10_000       # VIPER's rollout layouts sit after collect_experience's
 VIPER_EVAL_OFFSET = 90_000  # and the layouts that pick the best iteration after those
 _NO_SPLIT = 1.0             # a min_impurity_decrease above any Gini decrease: one leaf
+LABELS = ("greedy", "valid")
+
+
+def valid_actions(states: StateBatch, q: np.ndarray, env_config) -> np.ndarray:
+    """Per state, the agent's best action among those the validator counts valid (a rescue, or
+    a move that changes grid or position without hitting an obstacle: ``classify_pairs``), or
+    its greedy action where none is. Where nothing is left to rescue, a return-maximising agent
+    camps on a charger by bumping; these labels step off and back instead."""
+    from extractors.validator import VALID, classify_pairs
+
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    keys = states.keys(1)
+    cats = classify_pairs(np.repeat(keys, 4), np.tile(np.arange(4), len(keys)),
+                          env_config.n_rows, env_config.n_cols, env_config.max_battery,
+                          env_config.thesis).reshape(-1, 4)
+    ok = cats == VALID
+    best = np.argmax(np.where(ok, q, -np.inf), axis=1)
+    return np.where(ok.any(axis=1), best, np.argmax(q, axis=1)).astype(np.int64)
 
 
 def one_hot(features: np.ndarray) -> np.ndarray:
@@ -94,9 +112,11 @@ class TreeExtractor(Extractor):
     values, as VIPER weighs, so near-ties hardly count; VIPER always uses the gap),
     ``max_depth`` (None),
     ``max_leaf_nodes`` (32), ``ccp_alpha`` (0.0), ``min_weight_fraction_leaf`` (0.0),
-    ``random_state`` (0); ``viper`` (False) with ``viper_iterations`` (5), ``viper_episodes``
-    (20 rollouts per iteration) and ``viper_eval_episodes`` (50 layouts, none of the
-    rollouts', to pick the best iteration)."""
+    ``random_state`` (0); ``labels`` ("greedy": the agent's greedy action; "valid": its best
+    action among those the thesis's validity counts valid, ``valid_actions``; fidelity is
+    still measured against the greedy action); ``viper`` (False) with ``viper_iterations`` (5),
+    ``viper_episodes`` (20 rollouts per iteration) and ``viper_eval_episodes`` (50 layouts, none
+    of the rollouts', to pick the best iteration)."""
 
     name = "tree"
     constraints = {
@@ -104,9 +124,11 @@ class TreeExtractor(Extractor):
         "max_depth": Int(1, none_ok=True), "max_leaf_nodes": Int(2, none_ok=True),
         "ccp_alpha": Real(0.0), "min_weight_fraction_leaf": Real(0.0, 0.5),
         "random_state": Int(0, none_ok=True), "viper": OneOf(True, False),
-        "viper_iterations": Int(1), "viper_episodes": Int(1), "viper_eval_episodes": Int(1)}
+        "viper_iterations": Int(1), "viper_episodes": Int(1), "viper_eval_episodes": Int(1),
+        "labels": OneOf(*LABELS)}
     max_rules: int | None = None
     weighting: str = "count"
+    labels: str = "greedy"
     max_depth: int | None = None
     max_leaf_nodes: int | None = 32
     ccp_alpha: float = 0.0
@@ -146,10 +168,12 @@ class TreeExtractor(Extractor):
             raise ValueError("the experience holds no states to fit a tree on")
         states = experience.states
         codes = feature_codes(experience.symbolic)
+        q = np.asarray(experience.q_values, dtype=np.float64)
         labels = np.asarray(experience.actions, dtype=np.int64)
+        if self.labels == "valid":
+            labels = valid_actions(states, q, experience.env_config)
         weights = np.ones(len(codes))
         if self.weighting == "gap":
-            q = np.asarray(experience.q_values, dtype=np.float64)
             gap = importance(q)
             weights = gap if gap.sum() > 0 else weights  # all ties: plain imitation
         history: list = []
@@ -231,7 +255,9 @@ class TreeExtractor(Extractor):
             ro = rollout(experience.make_env, seeds, policy, rng=rng)
             q = np.asarray(teacher(ro.states), dtype=np.float64)
             all_states.append(ro.states)
-            all_labels.append(np.argmax(q, axis=1).astype(np.int64))
+            all_labels.append(valid_actions(ro.states, q, experience.env_config)
+                              if self.labels == "valid" else
+                              np.argmax(q, axis=1).astype(np.int64))
             all_w.append(importance(q))
             states = StateBatch.concat(all_states)
             codes, labels = feature_codes(states.symbolic(mb)), np.concatenate(all_labels)

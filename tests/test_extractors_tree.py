@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from agents.base import Agent
+from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.features import decode_codes, feature_codes
 from extractors import make_extractor
@@ -13,6 +14,7 @@ from extractors.tree import (
     TreeExtractor,
     leaf_predicates,
     one_hot,
+    valid_actions,
 )
 from extractors.validator import fidelity_coverage, heldout_states
 
@@ -214,3 +216,27 @@ def test_gap_weighting(noisy_exp):
     assert to_json(gap.rules_) != to_json(plain.rules_)
     with pytest.raises(ValueError, match="weighting must be one of count, gap"):
         TreeExtractor(weighting="visits")
+
+
+def test_valid_labels_step_off_where_the_agent_bumps():
+    # On a charger in the top-left corner: Up and Left bump the border, Right walks into X.
+    states = StateBatch.from_maps(["A X .\n. . S\n. . .", ". . .\n. A S\n. . ."], [20, 20])
+    states.grids[0, 0, 0] = 3  # the agent stands on a charger
+    q = np.array([[5.0, 1.0, 4.0, 3.0],    # greedy Up: a bump; the best valid action is Down
+                  [0.0, 1.0, 2.0, 3.0]])   # greedy Right rescues: valid already
+    assert valid_actions(states, q, EnvConfig(size=3, n_obstacles=1, n_survivors=1,
+                                              n_chargers=1)).tolist() == [1, 3]
+    # A cell walled in on all sides has no valid action: the greedy one stays.
+    boxed = StateBatch.from_maps(["A X\nX S"], [20])
+    assert valid_actions(boxed, np.array([[0.0, 2.0, 1.0, 0.0]]),
+                         EnvConfig(size=2, n_obstacles=2, n_survivors=1,
+                                   n_chargers=0)).tolist() == [1]
+
+
+def test_valid_labels_fit_rules_that_never_bump(noisy_exp):
+    greedy = TreeExtractor(max_rules=8).fit(noisy_exp)
+    valid = TreeExtractor(max_rules=8, labels="valid").fit(noisy_exp)
+    assert valid.get_params()["labels"] == "valid" and len(valid.rules_) == 8
+    assert to_json(valid.rules_) != to_json(greedy.rules_)
+    with pytest.raises(ValueError, match="labels must be one of greedy, valid"):
+        TreeExtractor(labels="best")
