@@ -51,8 +51,9 @@ class TwoLevelAgent(QTableAgent, RERThresholds):
     """``qtable`` with Sun's RER rule level on top (see the module docstring); every parameter
     of ``qtable`` plus the top level's: ``mode`` ("stochastic" | "weighted"), ``p_rules``,
     ``temperature``, ``w_bottom``, ``w_rules``, ``order`` (decision-list order of
-    ``rer_rules_``, ``extractors.rer.ORDERS``) and RER's thresholds (``extractors.rer_core.
-    RERParams``; the TD test discounts with the agent's own ``gamma``, as Sun's loop does)."""
+    ``rer_rules_``, ``extractors.rer.ORDERS``) and RER's thresholds
+    (``extractors.rer_core.RERThresholds``; the TD test discounts with the agent's own
+    ``gamma``, as Sun's loop does)."""
 
     name = "two-level"
     constraints = {
