@@ -159,11 +159,13 @@ def feature_radix(names=None) -> np.ndarray:
     if names is None:
         return _RADIX.copy()
     names = list(names)
+    if not names:
+        raise ValueError("key features must not be empty")
     unknown = [n for n in names if n not in FEATURE_NAMES]
-    if unknown or len(set(names)) != len(names) or not names:
-        bad = unknown[0] if unknown else (names and max(names, key=names.count))
+    repeated = [n for n in names if names.count(n) > 1]
+    if unknown or repeated:
         raise ValueError(f"key features must be distinct names among {', '.join(FEATURE_NAMES)}"
-                         f"; got {bad!r}" if names else "key features must not be empty")
+                         f"; got {(unknown or repeated)[0]!r}")
     keep = np.array([f.name in names for f in FEATURES])
     radix = np.concatenate([[1], np.cumprod(np.where(keep, FEATURE_SIZES, 1))[:-1]])
     return np.where(keep, radix, 0).astype(np.int64)

@@ -276,3 +276,14 @@ def test_zero_rows_add_only_the_listings_zero_rows():
     for k, v in z.items():
         np.testing.assert_array_equal(v, p.get(k, np.zeros(4)))
     assert not any(np.any(z[k]) for k in set(z) - set(p))
+
+
+def test_feature_radix_spans_the_kept_features_only():
+    from dzenv.features import FEATURE_SIZES, code_space, feature_radix
+
+    assert code_space(feature_radix()) == int(np.prod(FEATURE_SIZES))
+    radix = feature_radix(["battery", "up"])  # any order: codes follow FEATURES' order
+    assert code_space(radix) == 4 * 5 and radix.tolist() == [1, 0, 0, 0, 0, 0, 0, 5, 0, 0]
+    for bad, words in ((["x"], "got 'x'"), (["up", "up"], "got 'up'"), ([], "not be empty")):
+        with pytest.raises(ValueError, match=words):
+            feature_radix(bad)
