@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 
 from agents import qtable_fast as fast
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
+from agents.tabular import rate_constraints
 from dzenv.batch import StateBatch
 from dzenv.evaluate import EVAL_SEED_BASE
 from dzenv.features import (
@@ -34,7 +35,7 @@ from dzenv.features import (
 )
 from dzenv.keys import key_space_size, pack_key, pack_keys
 from dzenv.layout import parse_map
-from dzenv.params import AutoOr, Names, OneOf, Real, check_int, declared
+from dzenv.params import AutoOr, Names, OneOf, check_int, declared
 from extractors.formats import atomic_path
 
 FAITHFUL_MODES = ("auto", True, False)
@@ -95,8 +96,7 @@ class QTableAgent(Agent):
     budget_unit = "episodes"
     constraints = {"view": OneOf(*VIEWS), "key_features": AutoOr(Names(FEATURE_NAMES)),
                    "faithful": OneOf(*FAITHFUL_MODES),
-                   "zero_rows": OneOf(True, False), "alpha": Real(0.0, 1.0, True, True),
-                   **{k: Real(0.0, 1.0, none_ok=True) for k in STATE_RATES if k != "alpha"}}
+                   "zero_rows": OneOf(True, False), **rate_constraints(none_ok=True)}
     view: str = "auto"
     # The feature view's key: these features only ("auto": KEY_FEATURES; None: all ten).
     key_features: str | tuple[str, ...] | None = "auto"

@@ -39,7 +39,7 @@ from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
 from dzenv.params import Int, IntList, OneOf, Real, check_int, declared
-from dzenv.wrappers import FlatObservation, egocentric_states
+from dzenv.wrappers import EGOCENTRIC_CONSTRAINTS, FlatObservation, egocentric_states
 from extractors.formats import atomic_path
 
 WEIGHTS_FILE = "policy.pt"
@@ -103,8 +103,7 @@ class SB3Agent(Agent):
 
     budget_unit = "steps"
     constraints = {"net_arch": IntList(1), "reward_scale": Real(0.0, open_low=True),
-                   "view": OneOf(*VIEWS), "n_envs": Int(1, 4096), "radius": Int(1, 64),
-                   "time_scalar": OneOf(True, False), "time_levels": Int(0, 1000)}
+                   "view": OneOf(*VIEWS), "n_envs": Int(1, 4096), **EGOCENTRIC_CONSTRAINTS}
     net_arch: tuple[int, ...] = (128, 128)
     reward_scale: float = 0.1
     view: str = "egocentric"

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from dzenv.params import check_number
+from dzenv.params import Real
 
 
 def check_discrete(env: gym.Env) -> tuple[int, int]:
@@ -38,13 +38,22 @@ def check_discrete(env: gym.Env) -> tuple[int, int]:
     return int(obs.n), int(act.n)
 
 
+RATE_NAMES = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "alpha_decay",
+              "alpha_min")
+
+
+def rate_constraints(none_ok: bool = False) -> dict:
+    """What each learning rate may hold: alpha in (0, 1], every other rate in [0, 1] (the
+    decays are per-episode factors, 1 = off); ``none_ok`` lets a rate be left to a default."""
+    return {name: Real(0.0, 1.0, open_low=name == "alpha", none_ok=none_ok)
+            for name in RATE_NAMES}
+
+
 def check_rates(alpha, gamma, epsilon, epsilon_decay, epsilon_min, alpha_decay=1.0,
                 alpha_min=0.0) -> None:
-    check_number("alpha", alpha, 0.0, 1.0, open_low=True)
-    for name, value in (("gamma", gamma), ("epsilon", epsilon), ("epsilon_decay", epsilon_decay),
-                        ("epsilon_min", epsilon_min), ("alpha_decay", alpha_decay),
-                        ("alpha_min", alpha_min)):
-        check_number(name, value, 0.0, 1.0)
+    values = (alpha, gamma, epsilon, epsilon_decay, epsilon_min, alpha_decay, alpha_min)
+    for (name, constraint), value in zip(rate_constraints().items(), values, strict=True):
+        constraint.check(name, value)
 
 
 def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha: float,

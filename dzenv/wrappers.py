@@ -16,7 +16,7 @@ from numba import njit
 
 from dzenv.features import FEATURE_NAMES, FEATURES, symbolic_features
 from dzenv.keys import key_space_size, pack_key
-from dzenv.params import check_choice, check_int
+from dzenv.params import Int, OneOf
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
 
 
@@ -219,10 +219,16 @@ def egocentric_space(radius: int, max_battery: int, max_steps: int | None, batte
     return spaces.Box(np.zeros(n, np.float32), high, dtype=np.float32)
 
 
+# What the egocentric view's arguments may hold: checked here for the wrapper and the vector
+# env, and declared by the agents that train on the view.
+EGOCENTRIC_CONSTRAINTS = {"radius": Int(1, 64), "time_scalar": OneOf(True, False),
+                          "time_levels": Int(0, 1000)}
+
+
 def check_egocentric_args(radius, time_scalar, time_levels) -> None:
-    check_int("radius", radius, 1, 64)
-    check_choice("time_scalar", time_scalar, (True, False))
-    check_int("time_levels", time_levels, 0, 1000)
+    for (name, constraint), value in zip(EGOCENTRIC_CONSTRAINTS.items(),
+                                         (radius, time_scalar, time_levels), strict=True):
+        constraint.check(name, value)
 
 
 class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):

@@ -25,6 +25,7 @@ from dzenv.params import Int, OneOf, Real, declared
 from extractors.base import Experience, Extractor, importance
 from extractors.experience import rollout, training_seeds
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
+from extractors.validator import VALID, classify_pairs
 
 _OFFSETS = np.concatenate([[0], np.cumsum(_SIZES)[:-1]])
 N_COLUMNS = int(_SIZES.sum())
@@ -40,8 +41,6 @@ def valid_actions(states: StateBatch, q: np.ndarray, env_config) -> np.ndarray:
     a move that changes grid or position without hitting an obstacle: ``classify_pairs``), or
     its greedy action where none is. Where nothing is left to rescue, a return-maximising agent
     camps on a charger by bumping; these labels step off and back instead."""
-    from extractors.validator import VALID, classify_pairs
-
     q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
     keys = states.keys(1)
     cats = classify_pairs(np.repeat(keys, 4), np.tile(np.arange(4), len(keys)),

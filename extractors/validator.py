@@ -141,8 +141,11 @@ def classify_pairs(keys, actions, n_rows: int, n_cols: int, max_battery: int, th
 
 
 def validity_of(ruleset: RuleSet, *, rules: str = "v1", max_battery: int = 20,
-                states: StateBatch | None = None, order: str = "obstacle-first") -> dict:
-    """The thesis's triple for a rule set under rule set ``rules`` ("v1" or "thesis")."""
+                states: StateBatch | None = None, order: str = "obstacle-first",
+                reachable: bool = True) -> dict:
+    """The thesis's triple for a rule set under rule set ``rules`` ("v1" or "thesis"), with
+    validity where a survivor is reachable (``reachable=False`` skips it: the valid pairs are
+    the same in both check orders, so a caller scoring both needs it once)."""
     if rules not in ("v1", "thesis"):
         raise ValueError(f"rules must be one of v1, thesis; got {rules!r}")
     keys, actions, _ = validity_pairs(ruleset, states)
@@ -151,13 +154,15 @@ def validity_of(ruleset: RuleSet, *, rules: str = "v1", max_battery: int = 20,
     counts = np.bincount(cats, minlength=3)
     n = int(counts.sum())
     pct = (lambda k: 100.0 * counts[k] / n) if n else (lambda k: math.nan)
-    reach = _survivor_reachable(keys, ruleset.n_rows, ruleset.n_cols, max_battery)
-    n_reach = int(reach.sum())
-    return {"valid_pct": float(pct(VALID)), "obstacle_pct": float(pct(OBSTACLE)),
-            "static_pct": float(pct(STATIC)), "n_pairs": n,
-            "valid_pct_reachable": 100.0 * float((cats[reach] == VALID).mean()) if n_reach
-            else math.nan,
-            "reachable_pairs_pct": 100.0 * n_reach / n if n else math.nan}
+    out = {"valid_pct": float(pct(VALID)), "obstacle_pct": float(pct(OBSTACLE)),
+           "static_pct": float(pct(STATIC)), "n_pairs": n}
+    if reachable:
+        reach = _survivor_reachable(keys, ruleset.n_rows, ruleset.n_cols, max_battery)
+        n_reach = int(reach.sum())
+        out["valid_pct_reachable"] = 100.0 * float((cats[reach] == VALID).mean()) if n_reach \
+            else math.nan
+        out["reachable_pairs_pct"] = 100.0 * n_reach / n if n else math.nan
+    return out
 
 
 def _survivor_reachable(keys, n_rows: int, n_cols: int, max_battery: int) -> np.ndarray:
@@ -170,14 +175,15 @@ def _survivor_reachable(keys, n_rows: int, n_cols: int, max_battery: int) -> np.
 
 
 def validity(ruleset: RuleSet, env_config: EnvConfig, states: StateBatch | None = None,
-             order: str = "obstacle-first") -> dict:
+             order: str = "obstacle-first", reachable: bool = True) -> dict:
     """``valid_pct, obstacle_pct, static_pct, n_pairs`` (percentages NaN when there are no
-    pairs). ``order="thesis"`` classifies as the thesis's listing does (state change first)."""
+    pairs), and with ``reachable`` ``valid_pct_reachable, reachable_pairs_pct``.
+    ``order="thesis"`` classifies as the thesis's listing does (state change first)."""
     if (ruleset.n_rows, ruleset.n_cols) != (env_config.n_rows, env_config.n_cols):
         raise ValueError(f"rules are for {ruleset.n_rows}x{ruleset.n_cols} grids, the "
                          f"environment is {env_config.n_rows}x{env_config.n_cols}")
     return validity_of(ruleset, rules=env_config.rules, max_battery=env_config.max_battery,
-                       states=states, order=order)
+                       states=states, order=order, reachable=reachable)
 
 
 def largest_rule(ruleset: RuleSet, states: StateBatch | None = None) -> dict:
@@ -341,7 +347,8 @@ class RuleValidator:
         """One flat record (``RECORD_KEYS``, str -> float/int). ``policy=False`` skips the
         episode evaluations (their keys are then NaN), for quick looks."""
         states, agent_actions, weights, agent_eval = self._agent_data(agent, need_eval=policy)
-        both = {o: validity(ruleset, self.env_config, states=states, order=o) for o in ORDERS}
+        both = {o: validity(ruleset, self.env_config, states=states, order=o,
+                            reachable=o == self.order) for o in ORDERS}
         v = both[self.order]
         fc = fidelity_coverage(ruleset, states, agent_actions, weights)
         rec = {"valid_pct": v["valid_pct"], "obstacle_pct": v["obstacle_pct"],
