@@ -8,13 +8,13 @@ from agents.base import (
     ENTRY_POINT_GROUP,
     Agent,
     AgentFileError,
-    PluginLoadError,
     UnknownAgentError,
     agent_class,
     available_agents,
     load_agent,
     make_agent,
 )
+from dzenv.plumbing.plugins import PluginLoadError  # one error for every failing plugin
 
 __all__ = ["ENTRY_POINT_GROUP", "Agent", "AgentFileError", "PluginLoadError",
            "UnknownAgentError", "agent_class", "available_agents", "load_agent", "make_agent"]

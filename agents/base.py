@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 from abc import ABC, abstractmethod
 from dataclasses import field
-from importlib import metadata
 from pathlib import Path
 from typing import ClassVar
 
@@ -25,9 +24,9 @@ import pandas as pd
 
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
-from dzenv.params import Declared, check_int, declared
-from extractors.base import PluginLoadError  # one error for every failing plugin
-from extractors.formats import atomic_path
+from dzenv.plumbing.files import atomic_path
+from dzenv.plumbing.params import Declared, check_int, declared
+from dzenv.plumbing.plugins import UnknownPluginError, load_plugin, plugin_names
 
 CURVE_COLUMNS = ("episode", "return", "rescued", "steps", "battery_out")
 AGENT_FORMAT = "dzrules-agent"
@@ -38,14 +37,15 @@ class AgentFileError(ValueError):
     """A saved agent that is not ours, is damaged, or does not match its configuration."""
 
 
-class UnknownAgentError(ValueError):
+class UnknownAgentError(UnknownPluginError):
     pass
 
 
 @declared
 class Agent(Declared, ABC):
     """Base class: subclasses set ``name`` and ``budget_unit`` and declare their parameters as
-    keyword-only fields with a ``constraints`` table (``dzenv.params``, under ``@declared``).
+    keyword-only fields with a ``constraints`` table (``dzenv.plumbing.params``, under
+    ``@declared``).
     ``env_config`` and ``seed`` are the agent's context, positional, not parameters."""
 
     name: ClassVar[str]
@@ -123,30 +123,14 @@ class Agent(Declared, ABC):
 ENTRY_POINT_GROUP = "dzrules.agents"
 
 
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
-
-
 def available_agents() -> list[str]:
     """Every agent registered under the entry-point group ``dzrules.agents`` (the built-ins in
     this project's ``pyproject.toml``, plugins in theirs)."""
-    return sorted(_entry_points())
+    return plugin_names(ENTRY_POINT_GROUP)
 
 
 def agent_class(name: str) -> type[Agent]:
-    eps = _entry_points()
-    if name not in eps:
-        raise UnknownAgentError(f"unknown agent {name!r}; allowed: "
-                                f"{', '.join(sorted(eps)) or 'none installed'}")
-    try:
-        cls = eps[name].load()
-    except Exception as exc:  # a plugin may fail in any way; name it and say why
-        raise PluginLoadError(f"agent plugin {name!r} ({eps[name].value}) failed to load: "
-                              f"{type(exc).__name__}: {exc}") from exc
-    if not (isinstance(cls, type) and issubclass(cls, Agent)):
-        raise PluginLoadError(f"agent plugin {name!r} ({eps[name].value}) is not an "
-                              "agents.Agent subclass")
-    return cls
+    return load_plugin(ENTRY_POINT_GROUP, name, "agent", Agent, UnknownAgentError)
 
 
 def make_agent(name: str, env_config: EnvConfig, seed: int = 0, **params) -> Agent:

@@ -1,7 +1,9 @@
 """``oracle``: an exact planner for the layout at hand, the ceiling every learner is measured by.
 
 Dynamic programming over (agent cell, rescued-survivor subset, battery, steps left), with the
-transitions of ``dzenv.world.step_world`` tabulated once per layout. It plans for the steps
+transition model of ``dzenv.world`` (each action's outcomes and their probabilities,
+``move_outcomes``, each outcome's ``step_world``) tabulated once per layout; where a move has
+several outcomes the recursion takes their expectation (expectimax). It plans for the steps
 actually left, ``max_steps - states.steps`` (a state whose step count is unknown, -1, is read as
 the start of an episode): a step-limited task is not Markov without the time left, and a
 planner that assumes a fresh budget at every step may postpone a rescue for ever.
@@ -37,12 +39,9 @@ from tqdm.auto import tqdm
 from agents.base import CURVE_COLUMNS, Agent
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
-from dzenv.params import OneOf, check_int, declared
-from dzenv.world import (
-    SURVIVOR,
-    is_terminal,
-    step_world,
-)
+from dzenv.episode import make_world
+from dzenv.plumbing.params import OneOf, check_int, declared
+from dzenv.world import MAX_OUTCOMES, SURVIVOR, is_terminal, move_outcomes, step_world
 
 OBJECTIVES = ("rescue", "return")
 _CACHE_BYTES = 1024 * 2**20
@@ -80,16 +79,24 @@ def lexicographic_constants(max_steps: int, max_battery: int, battery_cap: int, 
 
 
 @njit(cache=True)
-def _transitions(grid, surv_rows, surv_cols, max_battery, battery_cap, thesis, rewards):
-    """Tabulate ``step_world`` for every (cell, rescued mask, battery, action)."""
+def _transitions(world, grid, surv_rows, surv_cols):
+    """Tabulate the transition model for every (cell, rescued mask, battery, action, outcome):
+    ``dzenv.world.move_outcomes`` gives each action's directions and their probabilities
+    (``t_prob[a, k]``, ``t_n[a]`` of them), ``step_world`` each direction's result."""
     n_rows, n_cols = grid.shape
     n_cells, k = n_rows * n_cols, surv_rows.size
-    n_masks, nb = 1 << k, battery_cap + 1
-    t_pos = np.empty((n_cells, n_masks, nb, 4), np.int32)
-    t_mask = np.empty((n_cells, n_masks, nb, 4), np.int32)
-    t_bat = np.empty((n_cells, n_masks, nb, 4), np.int32)
-    t_rew = np.empty((n_cells, n_masks, nb, 4))
-    t_resc = np.empty((n_cells, n_masks, nb, 4), np.bool_)
+    n_masks, nb = 1 << k, world.battery_cap + 1
+    dirs, probs = np.zeros(MAX_OUTCOMES, np.int64), np.zeros(MAX_OUTCOMES)
+    t_prob, t_n = np.zeros((4, MAX_OUTCOMES)), np.zeros(4, np.int64)
+    t_dir = np.zeros((4, MAX_OUTCOMES), np.int64)
+    for a in range(4):
+        t_n[a] = move_outcomes(world, a, dirs, probs)
+        t_dir[a], t_prob[a] = dirs, probs
+    # As many outcome slots as the model's widest action needs (one without slip).
+    shape = (n_cells, n_masks, nb, 4, t_n.max())
+    t_pos, t_mask, t_bat = (np.zeros(shape, np.int32), np.zeros(shape, np.int32),
+                            np.zeros(shape, np.int32))
+    t_rew, t_resc = np.zeros(shape), np.zeros(shape, np.bool_)
     for m in range(n_masks):
         gm = grid.copy()
         for j in range(k):
@@ -98,27 +105,41 @@ def _transitions(grid, surv_rows, surv_cols, max_battery, battery_cap, thesis, r
         for p in range(n_cells):
             for b in range(nb):
                 for a in range(4):
-                    g = gm.copy()
-                    r2, c2, b2, rew, _, resc = step_world(g, p // n_cols, p % n_cols, b, a,
-                                                          max_battery, thesis, rewards)
-                    m2 = m
-                    if resc:
-                        for j in range(k):
-                            if surv_rows[j] == r2 and surv_cols[j] == c2:
-                                m2 = m | (1 << j)
-                    t_pos[p, m, b, a] = r2 * n_cols + c2
-                    t_mask[p, m, b, a] = m2
-                    t_bat[p, m, b, a] = min(max(b2, 0), battery_cap)
-                    t_rew[p, m, b, a] = rew
-                    t_resc[p, m, b, a] = resc
-    return t_pos, t_mask, t_bat, t_rew, t_resc
+                    for o in range(t_n[a]):
+                        g = gm.copy()
+                        r2, c2, b2, rew, _, resc = step_world(
+                            g, p // n_cols, p % n_cols, b, t_dir[a, o], world.max_battery,
+                            world.thesis, world.rewards)
+                        m2 = m
+                        if resc:
+                            for j in range(k):
+                                if surv_rows[j] == r2 and surv_cols[j] == c2:
+                                    m2 = m | (1 << j)
+                        t_pos[p, m, b, a, o] = r2 * n_cols + c2
+                        t_mask[p, m, b, a, o] = m2
+                        t_bat[p, m, b, a, o] = min(max(b2, 0), world.battery_cap)
+                        t_rew[p, m, b, a, o] = rew
+                        t_resc[p, m, b, a, o] = resc
+    return t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n
 
 
 @njit(cache=True)
-def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, k, max_steps, big_a, big_b):
-    """``V[t, cell, mask, battery]``: the best value with ``t`` steps left. A rescue made with
-    ``t`` steps left earns ``big_a + big_b * t`` on top of its reward (0 and 0: return only)."""
-    n_cells, n_masks, nb, _ = t_pos.shape
+def _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v_next, p, m, b, a, bonus):
+    """The expected value of action ``a``: its outcomes' bonus, reward and value after."""
+    q = 0.0
+    for o in range(t_n[a]):
+        q += t_prob[a, o] * (bonus * t_resc[p, m, b, a, o] + t_rew[p, m, b, a, o]
+                             + v_next[t_pos[p, m, b, a, o], t_mask[p, m, b, a, o],
+                                      t_bat[p, m, b, a, o]])
+    return q
+
+
+@njit(cache=True)
+def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, k, max_steps, big_a, big_b):
+    """``V[t, cell, mask, battery]``: the best expected value with ``t`` steps left (expectimax
+    where moves have several outcomes). A rescue made with ``t`` steps left earns
+    ``big_a + big_b * t`` on top of its reward (0 and 0: return only)."""
+    n_cells, n_masks, nb = t_pos.shape[0], t_pos.shape[1], t_pos.shape[2]
     v = np.zeros((max_steps + 1, n_cells, n_masks, nb))
     for t in range(1, max_steps + 1):
         bonus = big_a + big_b * t
@@ -133,8 +154,8 @@ def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, k, max_steps, big_a, big_b):
                         continue
                     best = -np.inf
                     for a in range(4):
-                        q = (bonus * t_resc[p, m, b, a] + t_rew[p, m, b, a]
-                             + v[t - 1, t_pos[p, m, b, a], t_mask[p, m, b, a], t_bat[p, m, b, a]])
+                        q = _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v[t - 1], p, m,
+                               b, a, bonus)
                         if q > best:
                             best = q
                     v[t, p, m, b] = best
@@ -142,11 +163,56 @@ def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, k, max_steps, big_a, big_b):
 
 
 @njit(cache=True)
-def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, v, k, cell, mask, battery, steps_left,
-            big_a, big_b):
-    """Play the plan greedily (ties to the lowest action, as ``predict``): rescued, return,
-    steps."""
-    rescued, total, steps = 0, 0.0, 0
+def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, battery,
+            steps_left, big_a, big_b):
+    """Play the plan greedily (ties to the lowest action, as ``predict``): the expected
+    survivors rescued, return and steps. The distribution over (cell, mask, battery) is carried
+    forward step by step; with deterministic moves it is one state, the plan's own path."""
+    if t_n.max() == 1:
+        return _follow_path(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask,
+                            battery, steps_left, big_a, big_b)
+    n_cells, n_masks, nb = t_pos.shape[0], t_pos.shape[1], t_pos.shape[2]
+    now = np.zeros((n_cells, n_masks, nb))
+    now[cell, mask, battery] = 1.0
+    rescued, total, steps = 0.0, 0.0, 0.0
+    for t in range(steps_left, 0, -1):
+        nxt = np.zeros_like(now)
+        alive = False
+        for c in range(n_cells):
+            for m in range(n_masks):
+                left = k
+                for j in range(k):
+                    if m & (1 << j):
+                        left -= 1
+                for b in range(nb):
+                    pr = now[c, m, b]
+                    if pr == 0.0 or is_terminal(left, b):
+                        continue
+                    alive = True
+                    best, best_a = -np.inf, 0
+                    for a in range(4):
+                        q = _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v[t - 1], c,
+                               m, b, a, big_a + big_b * t)
+                        if q > best:
+                            best, best_a = q, a
+                    steps += pr
+                    for o in range(t_n[best_a]):
+                        po = pr * t_prob[best_a, o]
+                        rescued += po * t_resc[c, m, b, best_a, o]
+                        total += po * t_rew[c, m, b, best_a, o]
+                        nxt[t_pos[c, m, b, best_a, o], t_mask[c, m, b, best_a, o],
+                            t_bat[c, m, b, best_a, o]] += po
+        if not alive:
+            break
+        now = nxt
+    return rescued, total, steps
+
+
+@njit(cache=True)
+def _follow_path(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, battery,
+                 steps_left, big_a, big_b):
+    """``_follow`` where every move has one outcome: walk the one path."""
+    rescued, total, steps = 0.0, 0.0, 0.0
     for t in range(steps_left, 0, -1):
         left = k
         for j in range(k):
@@ -156,18 +222,16 @@ def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, v, k, cell, mask, battery, step
             break
         best, best_a = -np.inf, 0
         for a in range(4):
-            q = ((big_a + big_b * t) * t_resc[cell, mask, battery, a]
-                 + t_rew[cell, mask, battery, a]
-                 + v[t - 1, t_pos[cell, mask, battery, a], t_mask[cell, mask, battery, a],
-                     t_bat[cell, mask, battery, a]])
+            q = _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v[t - 1], cell, mask,
+                   battery, a, big_a + big_b * t)
             if q > best:
                 best, best_a = q, a
-        rescued += t_resc[cell, mask, battery, best_a]
-        total += t_rew[cell, mask, battery, best_a]
+        rescued += t_resc[cell, mask, battery, best_a, 0]
+        total += t_rew[cell, mask, battery, best_a, 0]
         steps += 1
-        cell, mask, battery = (t_pos[cell, mask, battery, best_a],
-                               t_mask[cell, mask, battery, best_a],
-                               t_bat[cell, mask, battery, best_a])
+        cell, mask, battery = (t_pos[cell, mask, battery, best_a, 0],
+                               t_mask[cell, mask, battery, best_a, 0],
+                               t_bat[cell, mask, battery, best_a, 0])
     return rescued, total, steps
 
 
@@ -178,8 +242,7 @@ class _Plan:
         self.survivors = survivors  # tuple of (row, col)
         rows = np.array([s[0] for s in survivors], dtype=np.int64)
         cols = np.array([s[1] for s in survivors], dtype=np.int64)
-        self.t = _transitions(grid, rows, cols, cfg.max_battery, cfg.battery_cap, cfg.thesis,
-                              cfg.rewards)
+        self.t = _transitions(make_world(cfg), grid, rows, cols)
         self.big_a, self.big_b = big_a, big_b
         self.v = _solve(*self.t, len(survivors), cfg.max_steps, big_a, big_b)
         self.nbytes = self.v.nbytes + sum(a.nbytes for a in self.t)
@@ -190,10 +253,14 @@ class _Plan:
     def q(self, cell, present, battery, steps_left):
         if steps_left <= 0:
             return np.zeros(4)
-        t_pos, t_mask, t_bat, t_rew, t_resc = self.t
+        t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n = self.t
         i = (cell, self.mask(present), battery)
-        return ((self.big_a + self.big_b * steps_left) * t_resc[i] + t_rew[i]
-                + self.v[steps_left - 1, t_pos[i], t_mask[i], t_bat[i]])
+        n = t_n.max()
+        value = ((self.big_a + self.big_b * steps_left) * t_resc[i][:, :n] + t_rew[i][:, :n]
+                 + self.v[steps_left - 1, t_pos[i][:, :n], t_mask[i][:, :n], t_bat[i][:, :n]])
+        if n == 1:
+            return value[:, 0]  # one outcome: exactly its value, no product to round
+        return (t_prob[:, :n] * value).sum(axis=1)
 
     def follow(self, cell, present, battery, steps_left):
         return _follow(*self.t, self.v, len(self.survivors), cell, self.mask(present), battery,

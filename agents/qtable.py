@@ -23,6 +23,7 @@ from agents import qtable_fast as fast
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from agents.tabular import rate_constraints
 from dzenv.batch import StateBatch
+from dzenv.episode import make_world
 from dzenv.evaluate import EVAL_SEED_BASE
 from dzenv.features import (
     FEATURE_NAMES,
@@ -34,9 +35,8 @@ from dzenv.features import (
     symbolic_features_batch,
 )
 from dzenv.keys import key_space_size, pack_key, pack_keys
-from dzenv.layout import parse_map
-from dzenv.params import AutoOr, Names, OneOf, check_int, declared
-from extractors.formats import atomic_path
+from dzenv.plumbing.files import atomic_path
+from dzenv.plumbing.params import AutoOr, Names, OneOf, check_int, declared
 
 FAITHFUL_MODES = ("auto", True, False)
 VIEWS = ("auto", "state", "features")
@@ -231,17 +231,15 @@ class QTableAgent(Agent):
         return StateBatch.from_keys(self.table_keys(), cfg.n_rows, cfg.n_cols, self.n_battery)
 
     # --- learning -------------------------------------------------------------------------
-    def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
+    def learn(self, budget: int, progress: bool = False, *, trace=None) -> pd.DataFrame:
+        """Train for ``budget`` episodes; ``trace`` (``dzenv.episode.Trace``) records the
+        first steps played, for tests that replay them through another player."""
         self._check_budget(budget)
         cfg, rates = self.env_config, self.rates
         budget = int(budget)
-        want = self._count + budget * min(cfg.step_limit, 10_000)
+        want = self._count + budget * min(cfg.max_steps or 10_000, 10_000)
         self._reserve(min(want, _FEATURE_RESERVE) if self.key_view == "features" else want)
-        if cfg.layout is not None:
-            grid, (row, col) = parse_map(cfg.layout)
-        else:
-            grid, row, col = np.zeros((cfg.n_rows, cfg.n_cols), np.int8), 0, 0
-        world = fast.make_world(cfg, grid, row, col)
+        world = make_world(cfg)
         learner = fast.Learner(
             key_view=_VIEW_CODES[self.key_view], n_battery=int(self.n_battery),
             radix=self.radix,
@@ -259,7 +257,7 @@ class QTableAgent(Agent):
             curve = fast.Curve(*(a[lo:hi] for a in out))
             table, rates = fast.train(
                 self.rng, hi - lo, world, learner, table, curve,
-                fast.Rates(epsilon=float(self._epsilon), alpha=float(self._alpha)))
+                fast.Rates(epsilon=float(self._epsilon), alpha=float(self._alpha)), trace)
             self._epsilon, self._alpha = rates
             self._slots, self._keys, self._vals, self._count, self._shift = table
             self._count, self._shift = int(self._count), int(self._shift)

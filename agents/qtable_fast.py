@@ -12,13 +12,15 @@ for the whole run. Pages of an ``np.empty`` array are only committed when first 
 dense arrays fill front to back, so an over-sized reservation costs address space, not memory:
 growing by copying would double the peak instead (tens of millions of states under v1).
 
-The episode loop mirrors ``DisasterZoneEnv.reset/step`` and ``agents.tabular.q_learning`` call for
-call, so that one ``np.random.Generator`` gives the same stream of layouts and actions in both
-(``tests/test_agents_qtable.py`` checks the two produce the same table).
+The episode is ``dzenv.episode``'s (``reset_episode``, ``step_episode``), the very functions
+``DisasterZoneEnv.reset/step`` call, and the loop draws exploration as
+``agents.tabular.q_learning`` does, so that one ``np.random.Generator`` gives the same stream of
+layouts and actions in both (``tests/test_agents_qtable.py`` checks the two produce the same
+table).
 
-``train`` takes its inputs in named groups (``World``, ``Learner``, ``Table``, ``Curve``,
-``Rates``), built by keyword, so that two swapped constants cannot slip through as they could in
-one long list.
+``train`` takes its inputs in named groups (``dzenv.episode.World``, ``Learner``, ``Table``,
+``Curve``, ``Rates``), built by keyword, so that two swapped constants cannot slip through as
+they could in one long list.
 """
 
 from __future__ import annotations
@@ -28,9 +30,23 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from dzenv.episode import (
+    EP_BATTERY,
+    EP_COL,
+    EP_LEFT,
+    EP_ROW,
+    EP_SIZE,
+    EP_START,
+    EP_STEPS,
+    make_trace,
+    record_step,
+    reset_episode,
+    step_draw,
+    step_episode,
+)
 from dzenv.features import feature_code, symbolic_features
 from dzenv.keys import pack_key
-from dzenv.world import SURVIVOR, count_survivors, is_terminal, sample_layout, step_world
+from dzenv.world import SURVIVOR
 
 MAX_LOAD = 0.5
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -38,9 +54,6 @@ _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 MAX_RESERVE = 1 << 27
 VIEW_STATE, VIEW_FEATURES = 0, 1
 
-# The environment's constants. ``fixed_grid`` also gives the grid's shape for sampled layouts.
-World = namedtuple("World", "fixed_grid fixed_row fixed_col use_fixed n_obstacles n_survivors "
-                            "n_chargers max_battery max_steps thesis rewards corner battery_cap")
 # The learner's constants (epsilon and alpha travel apart, in ``Rates``: they decay).
 # ``radix``: the feature code's weights (``dzenv.features.feature_radix``; feature view only).
 Learner = namedtuple("Learner", "key_view n_battery radix faithful zero_rows alpha gamma "
@@ -51,18 +64,6 @@ Table = namedtuple("Table", "slots keys vals count shift")
 Curve = namedtuple("Curve", "returns rescued steps battery_out")
 # The rates that decay per episode, carried from one ``train`` call to the next.
 Rates = namedtuple("Rates", "epsilon alpha")
-
-
-def make_world(cfg, fixed_grid, fixed_row, fixed_col) -> World:
-    """``World`` of an ``EnvConfig``; ``fixed_grid`` is the layout's grid (or a blank one of the
-    right shape when layouts are sampled)."""
-    return World(fixed_grid=np.ascontiguousarray(fixed_grid, dtype=np.int8),
-                 fixed_row=int(fixed_row), fixed_col=int(fixed_col),
-                 use_fixed=cfg.layout is not None, n_obstacles=int(cfg.n_obstacles),
-                 n_survivors=int(cfg.n_survivors), n_chargers=int(cfg.n_chargers),
-                 max_battery=int(cfg.max_battery), max_steps=int(cfg.step_limit),
-                 thesis=bool(cfg.thesis), rewards=tuple(float(r) for r in cfg.rewards),
-                 corner=bool(cfg.corner), battery_cap=int(cfg.battery_cap))
 
 
 @njit(cache=True)
@@ -154,60 +155,46 @@ def _state_key(world, learner, grid_code, row, col, battery, grid):
     return (grid_code * grid.size + row * n_cols + col) * learner.n_battery + b
 
 
-# ``_run``'s in-flight episode, kept in an int64 array while the table grows.
-(_EP, _ACTIVE, _ROW, _COL, _BATTERY, _STEPS, _LEFT, _START, _GRID_CODE, _KEY,
- _IDX) = range(11)
+# ``_run``'s in-flight episode, kept in int64 arrays while the table grows: these slots, and
+# the episode kernel's counters (``dzenv.episode``) in ``ep``.
+_EP, _ACTIVE, _GRID_CODE, _KEY, _IDX = range(5)
 _DONE, _GROW = 0, 1
 # A step inserts at most two rows (the updated one, and with ``zero_rows`` the acted-on one).
 _PER_STEP = 2
 
 
 @njit(cache=True)
-def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, rates, grid,
-         curve):
+def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, rates, grid,
+         curve, trace):
     """The training loop proper. It never replaces an array: when the table could fill up
     within the next step it saves the episode in flight to ``episode`` and returns ``_GROW``,
     and ``train`` makes room (see ``_grown_slots``) and calls it again, so the loop itself
     holds no growth code. ``meta`` is ``[count, shift]``, ``rates`` ``[epsilon, alpha, the
     episode's return so far]``.
     """
-    n_rows, n_cols = grid.shape
+    n_cols = grid.shape[1]
     count, shift = meta[0], meta[1]
     limit = min(keys.size, np.int64(MAX_LOAD * slots.size))
     faithful = learner.faithful
     gamma = learner.gamma
     epsilon, alpha = rates[0], rates[1]
-    ep = episode[_EP]
-    while ep < n_episodes:
+    n_done = episode[_EP]
+    while n_done < n_episodes:
         if episode[_ACTIVE]:
-            row, col, battery = episode[_ROW], episode[_COL], episode[_BATTERY]
-            steps, left, start = episode[_STEPS], episode[_LEFT], episode[_START]
             grid_code, key, idx = episode[_GRID_CODE], episode[_KEY], episode[_IDX]
             total = rates[2]
         else:
-            if world.use_fixed:
-                grid[:, :] = world.fixed_grid
-                row, col = world.fixed_row, world.fixed_col
-            else:
-                drawn, row, col = sample_layout(rng, n_rows, n_cols, world.n_obstacles,
-                                                world.n_survivors, world.n_chargers,
-                                                world.corner)
-                grid[:, :] = drawn
-            battery = world.max_battery
-            steps = 0
-            left = count_survivors(grid)
-            start = left
+            reset_episode(world, rng, grid, ep)
             total = 0.0
             # The grid's part of the packed key (``dzenv.keys.pack_key``), kept up to date as
             # survivors are rescued instead of re-packing every cell at every step.
             grid_code = pack_key(grid, 0, 0, 0, 1) // grid.size
-            key = _state_key(world, learner, grid_code, row, col, battery, grid)
+            key = _state_key(world, learner, grid_code, ep[EP_ROW], ep[EP_COL], ep[EP_BATTERY],
+                             grid)
             idx = find(slots, keys, key, shift)
         while True:
             if count + _PER_STEP > limit:
-                episode[_EP], episode[_ACTIVE] = ep, 1
-                episode[_ROW], episode[_COL], episode[_BATTERY] = row, col, battery
-                episode[_STEPS], episode[_LEFT], episode[_START] = steps, left, start
+                episode[_EP], episode[_ACTIVE] = n_done, 1
                 episode[_GRID_CODE], episode[_KEY], episode[_IDX] = grid_code, key, idx
                 meta[0] = count
                 rates[0], rates[1], rates[2] = epsilon, alpha, total
@@ -220,17 +207,14 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, rate
                     idx = _insert(slots, keys, vals, count, shift, key)
                     count += 1
                 action = _argmax4(vals, idx)
-            row, col, battery, reward, hit, rescued = step_world(
-                grid, row, col, battery, action, world.max_battery, world.thesis,
-                world.rewards)
-            steps += 1
+            reward, terminated, truncated, hit, rescued = step_episode(
+                world, grid, ep, action, step_draw(world, rng))
+            record_step(trace, ep, action, reward, terminated, truncated, hit, rescued)
+            row, col = ep[EP_ROW], ep[EP_COL]
             if rescued:
-                left -= 1
                 grid_code -= np.int64(SURVIVOR) << np.int64(2 * (row * n_cols + col))
             total += reward
-            terminated = is_terminal(left, battery)
-            truncated = steps >= world.max_steps
-            key2 = _state_key(world, learner, grid_code, row, col, battery, grid)
+            key2 = _state_key(world, learner, grid_code, row, col, ep[EP_BATTERY], grid)
             if faithful:
                 # The listing updates the post-step state's row, bootstrapping from that row too.
                 idx2 = find(slots, keys, key2, shift)
@@ -255,14 +239,14 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, rate
             if terminated or truncated:
                 break
         episode[_ACTIVE] = 0
-        curve.returns[ep] = total
-        curve.rescued[ep] = start - left
-        curve.steps[ep] = steps
-        curve.battery_out[ep] = battery <= 0
+        curve.returns[n_done] = total
+        curve.rescued[n_done] = ep[EP_START] - ep[EP_LEFT]
+        curve.steps[n_done] = ep[EP_STEPS]
+        curve.battery_out[n_done] = ep[EP_BATTERY] <= 0
         epsilon = max(learner.epsilon_min, epsilon * learner.epsilon_decay)
         alpha = max(learner.alpha_min, alpha * learner.alpha_decay)
-        ep += 1
-    episode[_EP] = ep
+        n_done += 1
+    episode[_EP] = n_done
     meta[0] = count
     rates[0], rates[1] = epsilon, alpha
     return _DONE
@@ -281,19 +265,22 @@ def _grown_slots(n_slots, count, episodes_done, n_episodes):
     return grown
 
 
-def train(rng, n_episodes, world, learner, table, curve, rates):
+def train(rng, n_episodes, world, learner, table, curve, rates, trace=None):
     """Run ``n_episodes`` of epsilon-greedy Q-learning; curve rows go to ``curve``'s arrays.
 
-    ``world``, ``learner``, ``table``, ``curve``, ``rates`` are the named groups above. Returns
+    ``world``, ``learner``, ``table``, ``curve``, ``rates`` are the named groups above;
+    ``trace`` (``dzenv.episode.Trace``, optional) records the first steps played. Returns
     ``(table, rates)``: the new ``Table`` and the ``Rates`` to carry on with.
     """
+    trace = make_trace(0) if trace is None else trace
     slots, keys, vals, count, shift = table
     meta = np.array([count, shift], dtype=np.int64)
-    episode = np.zeros(11, dtype=np.int64)
+    episode = np.zeros(5, dtype=np.int64)
+    ep = np.zeros(EP_SIZE, dtype=np.int64)
     state = np.array([rates.epsilon, rates.alpha, 0.0])
     grid = np.empty_like(world.fixed_grid)
-    while _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, state,
-               grid, curve) == _GROW:
+    while _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, state,
+               grid, curve, trace) == _GROW:
         count = int(meta[0])
         if count + _PER_STEP > keys.size:
             size = max(2 * keys.size, count + _PER_STEP, 16)

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 
 from agents.base import Agent
-from dzenv.params import declared
+from dzenv.plumbing.params import declared
 from dzenv.rollout import run_episodes
 
 _NOISE_STREAM = 0xACE  # the action-value generator: default_rng([seed, _NOISE_STREAM])

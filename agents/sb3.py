@@ -38,9 +38,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
-from dzenv.params import Int, IntList, OneOf, Real, check_int, declared
+from dzenv.plumbing.files import atomic_path
+from dzenv.plumbing.params import Int, IntList, OneOf, Real, check_int, declared
 from dzenv.wrappers import EGOCENTRIC_CONSTRAINTS, FlatObservation, egocentric_states
-from extractors.formats import atomic_path
 
 WEIGHTS_FILE = "policy.pt"
 VIEWS = ("egocentric", "flat")
@@ -131,7 +131,7 @@ class SB3Agent(Agent):
     def _make_venv(self):
         cfg = self.env_config
         if self.view == "egocentric":
-            from dzenv.vector import DisasterZoneVecEnv
+            from agents.sb3_vec import DisasterZoneVecEnv
 
             return DisasterZoneVecEnv(cfg, self.n_envs, radius=self.radius,
                                       time_scalar=self.time_scalar,

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from dzenv.params import Real
+from dzenv.plumbing.params import Real
 
 
 def check_discrete(env: gym.Env) -> tuple[int, int]:

@@ -31,13 +31,15 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
+from agents import qtable_fast as qfast
+from agents import two_level_fast
 from agents.base import CURVE_COLUMNS, AgentFileError
-from agents.qtable import QTableAgent
-from dzenv.features import feature_code, symbolic_features
-from dzenv.layout import parse_map
-from dzenv.params import OneOf, Real, declared
-from dzenv.world import count_survivors, is_terminal, sample_layout, step_world
-from extractors.formats import RuleFormatError, atomic_write, read_json, to_json
+from agents.qtable import _CHUNK, _FEATURE_RESERVE, QTableAgent
+from agents.two_level_fast import Top
+from dzenv.episode import Trace, make_world
+from dzenv.plumbing.files import atomic_write
+from dzenv.plumbing.params import OneOf, Real, declared
+from extractors.formats import RuleFormatError, read_rules_json, to_json
 from extractors.rer import ORDERS, store_ruleset
 from extractors.rer_core import RERThresholds, RuleStore
 
@@ -69,8 +71,9 @@ class TwoLevelAgent(QTableAgent, RERThresholds):
     w_rules: float = 0.5       # weighted: weight of the rules' success ratios
     order: str = "ratio"
 
-    def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
-        return learn_two_level(self, budget, progress)
+    def learn(self, budget: int, progress: bool = False,
+              trace: Trace | None = None) -> pd.DataFrame:
+        return learn_two_level(self, budget, progress, trace)
 
     def _save_state(self, folder) -> None:
         """The Q-table, and ``rer_rules_`` (if any) beside it. The store's hidden statistics
@@ -87,147 +90,89 @@ class TwoLevelAgent(QTableAgent, RERThresholds):
         if not path.is_file():
             return
         try:
-            self.rer_rules_ = read_json(path)
+            self.rer_rules_ = read_rules_json(path)
         except (RuleFormatError, UnicodeDecodeError) as exc:
             raise AgentFileError(f"{path}: damaged rule file ({exc})") from exc
 
 
-def _boltzmann(values: np.ndarray, allowed: np.ndarray, temperature: float,
-               rng: np.random.Generator) -> int:
-    v = np.where(allowed, values / temperature, -np.inf)
-    w = np.exp(v - v.max())
-    return int(np.searchsorted(np.cumsum(w), rng.random() * w.sum(), side="right").clip(0, 3))
-
-
-def _argmax(row) -> int:
-    # Ties to the lowest action, as np.argmax and the compiled learner.
-    best = 0
-    for a in range(1, 4):
-        if row[a] > row[best]:
-            best = a
-    return best
-
-
-def learn_two_level(agent, budget: int, progress: bool = False) -> pd.DataFrame:
-    """Train ``agent`` (a ``QTableAgent``) for ``budget`` episodes with rules on top; returns
-    the learning curve (``agents.base.CURVE_COLUMNS``) and leaves the Q-table, ``rer_`` and
-    ``rer_rules_`` on the agent."""
+def learn_two_level(agent, budget: int, progress: bool = False,
+                    trace: Trace | None = None) -> pd.DataFrame:
+    """Train ``agent`` (a ``TwoLevelAgent``) for ``budget`` episodes with rules on top, in the
+    compiled loop of ``agents.two_level_fast``; returns the learning curve
+    (``agents.base.CURVE_COLUMNS``) and leaves the Q-table, ``rer_``, ``rer_rules_`` and
+    ``top_level_share_`` on the agent. ``trace`` (``dzenv.episode.make_trace``) records the
+    first steps."""
     agent._check_budget(budget)
-    mode, rer_params = agent.mode, agent.rer_params(agent.rates["gamma"])
+    budget = int(budget)
     cfg, p = agent.env_config, agent.rates
-    gamma = p["gamma"]
-    eps_decay, eps_min = p["epsilon_decay"], p["epsilon_min"]
-    alpha_decay, alpha_min = p["alpha_decay"], p["alpha_min"]
-    epsilon, alpha = float(agent._epsilon), float(agent._alpha)
-    on_features = agent.key_view == "features"
-    faithful = bool(agent.is_faithful)
-    rng = agent.rng
+    store, top_rng = start_top_level(agent)
+    want = agent.n_states + budget * min(cfg.max_steps or 10_000, 10_000)
+    features = agent.key_view == "features"
+    agent._reserve(min(want, _FEATURE_RESERVE) if features else want)
+    world = make_world(cfg)
+    learner = qfast.Learner(
+        key_view=qfast.VIEW_FEATURES if features else qfast.VIEW_STATE,
+        n_battery=int(agent.n_battery), radix=agent.radix, faithful=bool(agent.is_faithful),
+        zero_rows=bool(agent.zero_rows),
+        **{k: p[k] for k in ("alpha", "gamma", "epsilon_decay", "epsilon_min", "alpha_decay",
+                             "alpha_min")})
+    top = Top(stochastic=agent.mode == "stochastic", p_rules=float(agent.p_rules),
+              temperature=float(agent.temperature), w_bottom=float(agent.w_bottom),
+              w_rules=float(agent.w_rules), t_pos=float(store.params.t_pos),
+              gamma=float(store.params.gamma))
+    out = (np.empty(budget), np.empty(budget, np.int64), np.empty(budget, np.int64),
+           np.empty(budget, np.bool_))
+    n_top = n_steps = 0
+    step = _CHUNK if progress else max(budget, 1)
+    bar = tqdm(total=budget, desc="two-level", disable=not progress, leave=False)
+    for lo in range(0, budget, step):
+        hi = min(budget, lo + step)
+        table = qfast.Table(slots=agent._slots, keys=agent._keys, vals=agent._vals,
+                            count=int(agent._count), shift=int(agent._shift))
+        table, rates, top_i, steps_i = two_level_fast.train(
+            agent.rng, top_rng, hi - lo, world, learner, top, table, store,
+            qfast.Curve(*(a[lo:hi] for a in out)),
+            qfast.Rates(epsilon=float(agent._epsilon), alpha=float(agent._alpha)),
+            trace if lo == 0 else None)
+        agent._epsilon, agent._alpha = rates
+        agent._slots, agent._keys, agent._vals = table.slots, table.keys, table.vals
+        agent._count, agent._shift = int(table.count), int(table.shift)
+        n_top, n_steps = n_top + top_i, n_steps + steps_i
+        bar.update(hi - lo)
+    bar.close()
+    return finish_learning(agent, store, top_rng, budget, n_top, n_steps,
+                           dict(zip(CURVE_COLUMNS[1:], out, strict=True)))
+
+
+def start_top_level(agent, reference: bool = False) -> tuple[RuleStore, np.random.Generator]:
+    """The agent's rule store (continued, unless its thresholds changed) and the top level's
+    generator (continued, else seeded from the agent's seed). ``reference``: the store's
+    Python methods scan instead of using the index (``agents.two_level_reference``)."""
+    rer_params = agent.rer_params(agent.rates["gamma"])
     top_rng = getattr(agent, "_top_rng", None) or np.random.default_rng(
         [agent.seed, TOP_LEVEL_SEED])
     store = getattr(agent, "rer_", None)
     if store is None or store.params != rer_params:
         store = RuleStore(rer_params)
-    q = {k: list(v) for k, v in zip(agent.table_keys().tolist(),
-                                    agent.table_q_values().tolist(), strict=True)}
-    fixed = parse_map(cfg.layout) if cfg.layout is not None else None
-    cap = cfg.battery_cap
-    rows = []
-    n_top = n_steps = 0
-    for _ in tqdm(range(int(budget)), desc="two-level", disable=not progress, leave=False):
-        if fixed is not None:
-            grid, (row, col) = fixed[0].copy(), fixed[1]
-        else:
-            grid, row, col = sample_layout(rng, cfg.n_rows, cfg.n_cols, cfg.n_obstacles,
-                                           cfg.n_survivors, cfg.n_chargers, cfg.corner)
-        battery, steps, total = cfg.max_battery, 0, 0.0
-        left = start = int(count_survivors(grid))
-        key = agent.key_of(grid, row, col, battery)
-        codes = symbolic_features(grid, row, col, battery, cfg.max_battery)
-        while True:
-            qx = q.get(key)
-            if rng.random() < epsilon:
-                action = int(rng.integers(0, 4))
-            else:
-                action, used_top = _choose(agent, store, codes, qx, top_rng)
-                n_top += used_top
-            row, col, battery, reward, _, rescued = step_world(
-                grid, row, col, battery, action, cfg.max_battery, cfg.thesis, cfg.rewards)
-            steps += 1
-            left -= int(rescued)
-            total += reward
-            terminated = bool(is_terminal(left, battery))
-            truncated = steps >= cfg.step_limit
-            # Under v1 the battery never exceeds the cap, and above max_battery every level
-            # reads "high": the features of the clipped battery are the features of the true one.
-            codes2 = symbolic_features(grid, row, col, battery, cfg.max_battery)
-            key2 = int(feature_code(codes2, agent.radix)) if on_features else \
-                agent.key_of(grid, row, col, min(battery, cap))
-            qy = q.get(key2)
-            # RER's TD test on the values before this step's update, as Sun's loop orders it.
-            q_xa = 0.0 if qx is None else qx[action]
-            max_qy = 0.0 if qy is None else max(qy)
-            store.observe(codes, action,
-                          bool(store.is_positive(reward, q_xa, max_qy, terminated)))
-            _q_update(q, key, key2, action, reward, terminated, alpha, gamma, faithful)
-            key, codes = key2, codes2
-            if terminated or truncated:
-                break
-        n_steps += steps
-        store.end_episode()
-        rows.append((total, start - left, steps, battery <= 0))
-        epsilon = max(eps_min, epsilon * eps_decay)
-        alpha = max(alpha_min, alpha * alpha_decay)
+    store.reference = reference
+    return store, top_rng
 
-    keys = np.fromiter(q.keys(), dtype=np.int64, count=len(q))
-    agent.set_q_table(keys, np.array(list(q.values()), dtype=np.float64).reshape(-1, 4))
-    agent._epsilon = epsilon
-    agent._alpha = alpha
+
+def finish_learning(agent, store, top_rng, budget, n_top, n_steps, columns) -> pd.DataFrame:
+    """Leave the top level's state on the agent; the curve of ``columns`` (``CURVE_COLUMNS``
+    but the episode) numbered on from the episodes trained before."""
+    cfg = agent.env_config
     agent._top_rng = top_rng
     agent.rer_ = store
     agent.rer_rules_ = store_ruleset(
         store, cfg.n_rows, cfg.n_cols, cfg.max_battery, order=agent.order,
-        meta={"extractor": "rer", "mode": "online", "top_level": mode, "order": agent.order,
-              "params": agent.get_params(), "episodes": int(agent.episodes_trained_ + budget)})
+        meta={"extractor": "rer", "mode": "online", "top_level": agent.mode,
+              "order": agent.order, "params": agent.get_params(),
+              "episodes": int(agent.episodes_trained_ + budget)})
     agent.top_level_share_ = n_top / n_steps if n_steps else 0.0
     first = int(agent.episodes_trained_)
     agent.episodes_trained_ = first + int(budget)
-    curve = pd.DataFrame(rows, columns=list(CURVE_COLUMNS[1:]))
-    curve.insert(0, "episode", np.arange(first, first + len(rows)))
-    return curve.astype({"rescued": np.int64, "steps": np.int64, "battery_out": bool})
-
-
-def _choose(agent, store, codes, qx, top_rng) -> tuple[int, int]:
-    """Exploitation step: ``(action, 1 if the rules took part else 0)``."""
-    qrow = np.zeros(4) if qx is None else np.asarray(qx)
-    hit, ratio = store.match_actions(codes)
-    if not hit.any():
-        return _argmax(qrow), 0
-    if agent.mode == "stochastic":
-        if top_rng.random() >= agent.p_rules:
-            return _argmax(qrow), 0
-        return _boltzmann(ratio, hit, agent.temperature, top_rng), 1
-    span = qrow.max() - qrow.min()
-    qn = (qrow - qrow.min()) / span if span > 0 else np.full(4, 0.5)
-    value = agent.w_bottom * qn + agent.w_rules * np.where(hit, ratio, 0.0)
-    return _boltzmann(value, np.ones(4, dtype=bool), agent.temperature, top_rng), 1
-
-
-def _q_update(q, key, key2, action, reward, terminated, alpha, gamma, faithful) -> None:
-    """The update of ``agents.qtable_fast.train``, on a dict of 4-lists."""
-    if faithful:
-        # The thesis's listing updates the post-step state's row, bootstrapping from it too.
-        row = q.get(key2)
-        if row is None:
-            row = q[key2] = [0.0, 0.0, 0.0, 0.0]
-        target = reward if terminated else reward + gamma * max(row)
-        row[action] += alpha * (target - row[action])
-        return
-    boot = 0.0
-    if not terminated:
-        nxt = q.get(key2)
-        if nxt is not None:
-            boot = max(nxt)
-    row = q.get(key)
-    if row is None:
-        row = q[key] = [0.0, 0.0, 0.0, 0.0]
-    row[action] += alpha * (reward + gamma * boot - row[action])
+    curve = pd.DataFrame(columns, columns=list(CURVE_COLUMNS[1:]))
+    curve.insert(0, "episode", np.arange(first, first + len(curve)))
+    return curve.astype({"return": np.float64, "rescued": np.int64, "steps": np.int64,
+                         "battery_out": bool})

@@ -9,7 +9,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import hashlib
-import inspect
 import json
 import re
 import tomllib
@@ -18,8 +17,6 @@ from pathlib import Path
 
 PRESETS_PATH = Path(__file__).with_name("presets.toml")
 SECTIONS = ("env", "budget", "agents", "extractors", "experience", "validator")
-# Arguments the harness fills in per cell; a preset or --set may not override them.
-_RESERVED = {"agent", "env_config", "seed", "self", "policy", "fallback_fn"}
 
 
 class HarnessError(ValueError):
@@ -137,7 +134,7 @@ def check_value(where: str, value, default):
     return value
 
 
-def check_params(where: str, params: dict, defaults: dict) -> dict:
+def check_section(where: str, params: dict, defaults: dict) -> dict:
     out = {}
     for key, value in params.items():
         if key not in defaults:
@@ -147,25 +144,10 @@ def check_params(where: str, params: dict, defaults: dict) -> dict:
     return out
 
 
-def signature_defaults(fn) -> dict:
-    """Keyword parameters of ``fn`` the user may set, with their defaults."""
-    return {name: p.default for name, p in inspect.signature(fn).parameters.items()
-            if name not in _RESERVED and p.default is not inspect.Parameter.empty
-            and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
-
-
 def env_defaults() -> dict:
     from dzenv.config import EnvConfig
 
     return {f.name: f.default for f in dataclasses.fields(EnvConfig) if f.init}
-
-
-def _library_defaults() -> dict[str, dict]:
-    from extractors.experience import collect_experience
-    from extractors.validator import RuleValidator
-
-    return {"experience": signature_defaults(collect_experience),
-            "validator": signature_defaults(RuleValidator.__init__)}
 
 
 def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
@@ -174,14 +156,16 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
     from agents import agent_class
     from dzenv.config import EnvConfig
     from extractors import extractor_class
+    from extractors.experience import ExperienceSettings
+    from extractors.validator import RuleValidator
 
     raw = apply_overrides(get_preset(preset_name, presets_path), overrides)
-    env = check_params("env", _no_limit(raw.get("env", {})), env_defaults())
+    env = check_section("env", _no_limit(raw.get("env", {})), env_defaults())
     try:
         EnvConfig(**env)
     except ValueError as exc:
         raise HarnessError(f"env: {exc}") from exc
-    budgets = check_params("budget", raw.get("budget", {}), {"episodes": 1, "steps": 1})
+    budgets = check_section("budget", raw.get("budget", {}), {"episodes": 1, "steps": 1})
 
     agents = {}
     agent_sections = raw.get("agents", {})
@@ -195,7 +179,7 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
         budget = check_value(f"agents.{name}.budget", budget, 1)
         if budget < 1:
             raise HarnessError(f"agents.{name}.budget must be positive, got {budget}")
-        params = check_params(f"agents.{name}", section, cls.param_defaults())
+        params = check_section(f"agents.{name}", section, cls.param_defaults())
         check_agent(name, cls, env, params)
         if name in agent_names:
             agents[name] = {"budget": budget, "budget_unit": cls.budget_unit, "params": params}
@@ -204,19 +188,18 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
     extractor_sections = raw.get("extractors", {})
     for name in sorted(set(extractor_names) | _overridden(overrides, "extractors")):
         cls = extractor_class(name)
-        params = check_params(f"extractors.{name}", extractor_sections.get(name, {}),
+        params = check_section(f"extractors.{name}", extractor_sections.get(name, {}),
                               cls.param_defaults())
         _construct(f"extractors.{name}", lambda: cls(**params))  # noqa: B023 (called now)
         if name in extractor_names:
             extractors[name] = params
 
-    lib = _library_defaults()
-    experience = check_counts("experience", check_params(
-        "experience", raw.get("experience", {}), lib["experience"]))
-    validator = check_counts("validator", check_params(
-        "validator", raw.get("validator", {}), lib["validator"]))
-    from extractors.validator import RuleValidator
-
+    # Checked as the agents and extractors are: the declared classes' own constraints.
+    experience = check_section("experience", raw.get("experience", {}),
+                               ExperienceSettings.param_defaults())
+    _construct("experience", lambda: ExperienceSettings(**experience))
+    validator = check_section("validator", raw.get("validator", {}),
+                              RuleValidator.param_defaults())
     _construct("validator", lambda: RuleValidator(EnvConfig(**env), **validator))
     check_memory(EnvConfig(**env), experience, validator)
     return StudyConfig(preset=preset_name, env=env, agents=agents, extractors=extractors,
@@ -260,14 +243,13 @@ def check_memory(cfg, experience: dict, validator: dict) -> None:
     """Refuse, before anything runs, settings whose rollouts could not fit in memory: a
     32x32 grid with a million-step limit would need hundreds of GB of states."""
     from dzenv.rollout import episode_cap
-    from extractors.experience import collect_experience
+    from extractors.experience import ExperienceSettings
     from extractors.validator import RuleValidator
 
     per_state = cfg.n_rows * cfg.n_cols + 5 * 8
-    for section, params, fn, copies in (
-            ("experience", experience, collect_experience, 2),
-            ("validator", validator, RuleValidator.__init__, 1)):
-        full = {**signature_defaults(fn), **params}
+    for section, params, cls, copies in (("experience", experience, ExperienceSettings, 2),
+                                         ("validator", validator, RuleValidator, 1)):
+        full = {**cls.param_defaults(), **params}
         episodes = int(full.get("n_heldout_episodes", full.get("n_episodes", 0)) or 0)
         cap = episode_cap(cfg, full.get("max_episode_steps"))
         need = episodes * cap * per_state * copies
@@ -277,21 +259,6 @@ def check_memory(cfg, experience: dict, validator: dict) -> None:
                 f"{cfg.n_rows}x{cfg.n_cols} grid may hold {need / 2**30:,.1f} GiB of states "
                 f"(limit {MAX_STATE_BYTES / 2**30:.0f} GiB); lower {section}.n_*episodes, "
                 f"env.max_steps or {section}.max_episode_steps")
-
-
-def check_counts(section: str, params: dict) -> dict:
-    """Naming conventions of the experience and validator keywords: ``n_*`` counts are
-    positive integers, ``*epsilon*`` rates lie in [0, 1], ``max_*`` limits are positive
-    integers or null. New keywords that follow them are checked with no change here."""
-    for key, value in params.items():
-        where = f"{section}.{key}"
-        if key.startswith("n_") and isinstance(value, int) and value < 1:
-            raise HarnessError(f"{where} must be at least 1, got {value}")
-        if "epsilon" in key and isinstance(value, float) and not 0.0 <= value <= 1.0:
-            raise HarnessError(f"{where} must lie in [0, 1], got {value}")
-        if key.startswith("max_") and isinstance(value, int) and value < 1:
-            raise HarnessError(f"{where} must be a positive integer or null, got {value}")
-    return params
 
 
 def _no_limit(env: dict) -> dict:

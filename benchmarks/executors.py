@@ -1,7 +1,7 @@
-"""Where groups of cells run: in this process, in a local process pool, or as Ray tasks.
+"""Where work units run: in this process, in a local process pool, or as Ray tasks.
 
-Each executor takes the group specs of ``benchmarks.study.group_specs`` and yields
-``(spec, result)`` as groups finish, in any order; a worker that dies yields a failure record
+Each executor takes the work units of ``benchmarks.plan.plan_units`` and yields
+``(unit, result)`` as units finish, in any order; a worker that dies yields a failure record
 for its own cells instead of stopping the study.
 """
 
@@ -14,10 +14,13 @@ import socket
 import sys
 import threading
 from collections.abc import Iterable, Iterator
+from dataclasses import replace
 from pathlib import Path
 
 from benchmarks.config import HarnessError
-from benchmarks.study import agent_relpath, commit_packed, pack, run_group, worker_failure
+from benchmarks.folder import pack
+from benchmarks.plan import WorkUnit
+from benchmarks.worker import UnitResult, commit_packed, run_unit, unit_failure
 
 RAY_INSTALL_HINT = "pip install -e '.[ray]' (or pip install 'ray[default]>=2.9')"
 RAY_TIMEOUT = 30.0  # seconds to reach a Ray cluster before giving up (--ray-timeout)
@@ -52,26 +55,26 @@ def init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _child(spec: dict, out: str, conn, parent: int) -> None:
-    """One group in its own process; the result goes back through ``conn``."""
+def _child(unit: WorkUnit, out: str, conn, parent: int) -> None:
+    """One unit in its own process; the result goes back through ``conn``."""
     import signal
 
     # Ctrl-C reaches the whole process group; the driver ends its children itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     init_local_worker(parent)
     try:
-        result = run_group(spec, out)
-    except Exception as exc:  # outside any cell (e.g. the disk): the group fails
-        result = worker_failure(spec, Path(out), f"{type(exc).__name__}: {exc}")
+        result = run_unit(unit, out)
+    except Exception as exc:  # outside any cell (e.g. the disk): the unit fails
+        result = unit_failure(unit, Path(out), f"{type(exc).__name__}: {exc}")
     conn.send(result)
     conn.close()
 
 
 class LocalExecutor:
-    """``jobs == 1`` runs groups here, in order (training progress bars work); more runs
-    each group in a fresh ``spawn`` process of its own (safe next to numba and torch state),
+    """``jobs == 1`` runs units here, in order (training progress bars work); more runs
+    each unit in a fresh ``spawn`` process of its own (safe next to numba and torch state),
     ``jobs`` at a time. A process that dies (a crash, the OOM killer, ``kill -9``) fails
-    only its own group's cells; the others go on. Each worker's training bar has its own
+    only its own unit's cells; the others go on. Each worker's training bar has its own
     line (``TQDM_POSITION``)."""
 
     def __init__(self, jobs: int = 1):
@@ -79,21 +82,22 @@ class LocalExecutor:
             raise HarnessError(f"--jobs must be at least 1, got {jobs}")
         self.jobs = jobs
 
-    def run(self, specs: Iterable[dict], out: Path) -> Iterator[tuple[dict, dict]]:
-        specs = list(specs)
-        if self.jobs == 1 or len(specs) <= 1:
-            for spec in specs:
-                yield spec, run_group(spec, str(out))
+    def run(self, units: Iterable[WorkUnit],
+            out: Path) -> Iterator[tuple[WorkUnit, UnitResult]]:
+        units = list(units)
+        if self.jobs == 1 or len(units) <= 1:
+            for unit in units:
+                yield unit, run_unit(unit, str(out))
             return
         ctx = multiprocessing.get_context("spawn")
-        queue, running, free = list(specs), {}, list(range(min(self.jobs, len(specs))))
+        queue, running, free = list(units), {}, list(range(min(self.jobs, len(units))))
         try:
             while queue or running:
                 while queue and free:
-                    spec, slot = queue.pop(0), free.pop(0)
+                    unit, slot = queue.pop(0), free.pop(0)
                     recv, send = ctx.Pipe(duplex=False)
-                    proc = ctx.Process(target=_child, args=(spec, str(out), send, os.getpid()),
-                                       name=f"dzrules-{spec['agent']}-seed{spec['seed']}")
+                    proc = ctx.Process(target=_child, args=(unit, str(out), send, os.getpid()),
+                                       name=f"dzrules-{unit.agent}-seed{unit.seed}")
                     old = os.environ.get("TQDM_POSITION")
                     os.environ["TQDM_POSITION"] = str(slot + 1)  # the child's copy only
                     try:
@@ -101,9 +105,9 @@ class LocalExecutor:
                     finally:
                         _restore("TQDM_POSITION", old)
                     send.close()  # so that the child's exit reads as EOF here
-                    running[recv] = (proc, spec, slot)
+                    running[recv] = (proc, unit, slot)
                 for recv in multiprocessing.connection.wait(list(running)):
-                    proc, spec, slot = running.pop(recv)
+                    proc, unit, slot = running.pop(recv)
                     try:
                         result = recv.recv()
                     except (EOFError, OSError):
@@ -111,16 +115,16 @@ class LocalExecutor:
                     recv.close()
                     proc.join()
                     if result is None:
-                        result = worker_failure(
-                            spec, out, f"WorkerDied: the worker process {proc.pid} of "
-                            f"{spec['agent']} seed {spec['seed']} ended with exit code "
+                        result = unit_failure(
+                            unit, out, f"WorkerDied: the worker process {proc.pid} of "
+                            f"{unit.agent} seed {unit.seed} ended with exit code "
                             f"{proc.exitcode} before finishing")
                     free.append(slot)
-                    yield spec, result
+                    yield unit, result
         finally:
-            for proc, _spec, _slot in running.values():  # interrupted: end what still runs
+            for proc, _unit, _slot in running.values():  # interrupted: end what still runs
                 proc.terminate()
-            for proc, _spec, _slot in running.values():
+            for proc, _unit, _slot in running.values():
                 proc.join(timeout=10)
 
 
@@ -131,13 +135,13 @@ def _restore(name: str, value: str | None) -> None:
         os.environ[name] = value
 
 
-def _ray_task(spec: dict) -> dict:
+def _ray_task(unit: WorkUnit) -> UnitResult:
     init_worker()
-    return run_group(spec, None)
+    return run_unit(unit, None)
 
 
 class RayExecutor:
-    """Each (agent, seed) group is one Ray task of one CPU. Workers need no shared disk: the
+    """Each (agent, seed) unit is one Ray task of one CPU. Workers need no shared disk: the
     driver ships a trained agent in, and writes the finished folders that come back."""
 
     def __init__(self, address: str | None = None, quiet: bool = False,
@@ -203,34 +207,33 @@ class RayExecutor:
             if watchdog is not None:
                 watchdog.cancel()
 
-    def run(self, specs: Iterable[dict], out: Path) -> Iterator[tuple[dict, dict]]:
+    def run(self, units: Iterable[WorkUnit],
+            out: Path) -> Iterator[tuple[WorkUnit, UnitResult]]:
         ray = self.ray
         owns = not ray.is_initialized()
         if owns:
             self.connect()
         try:
             task = ray.remote(num_cpus=1)(_ray_task)
-            pending = {task.remote(self._with_agent(spec, out)): spec for spec in specs}
+            pending = {task.remote(self._with_agent(unit, out)): unit for unit in units}
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
-                    spec = pending.pop(ref)
+                    unit = pending.pop(ref)
                     try:
-                        result = ray.get(ref)
-                        commit_packed(result, out)
+                        result = commit_packed(unit, ray.get(ref), out)
                     except Exception as exc:  # RayTaskError, a lost worker or node
-                        result = worker_failure(spec, out, f"{type(exc).__name__}: {exc}")
-                    yield spec, result
+                        result = unit_failure(unit, out, f"{type(exc).__name__}: {exc}")
+                    yield unit, result
         finally:
             if owns:
                 ray.shutdown()
 
     @staticmethod
-    def _with_agent(spec: dict, out: Path) -> dict:
-        rel = agent_relpath(spec["preset"], spec["agent"], spec["seed"])
-        if (out / rel / "training.json").is_file():
-            return {**spec, "agent_files": pack(out, [rel])}
-        return spec
+    def _with_agent(unit: WorkUnit, out: Path) -> WorkUnit:
+        if (out / unit.agent_dir / "training.json").is_file():
+            return replace(unit, agent_files=pack(out, [unit.agent_dir]))
+        return unit
 
 
 _H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])

@@ -27,7 +27,7 @@ import pandas as pd
 
 from benchmarks.config import HarnessError, resolve
 from benchmarks.stats import bootstrap_ci
-from extractors.formats import atomic_path, atomic_write
+from dzenv.plumbing.files import atomic_path, atomic_write
 
 FIDELITY_GOAL = 0.95
 RESCUE_GOAL = 0.90

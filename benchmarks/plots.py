@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -11,11 +12,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
-from benchmarks.report import MIN_SEEDS_FOR_CI  # noqa: E402
-from benchmarks.stats import bootstrap_band  # noqa: E402
-from benchmarks.study import Cell, agent_relpath  # noqa: E402
-from extractors.formats import atomic_path  # noqa: E402
+from benchmarks.folder import Cell, agent_relpath  # noqa: E402
+from benchmarks.stats import MIN_SEEDS_FOR_CI, bootstrap_band  # noqa: E402
+from dzenv.plumbing.files import atomic_path  # noqa: E402
 
 MAX_POINTS = 400
 
@@ -227,3 +229,54 @@ def make_all(out: Path, summary: pd.DataFrame, cells: list[Cell]) -> dict[str, P
         "rules_vs_fidelity": rules_vs_fidelity(summary, folder / "rules_vs_fidelity.png"),
     }
     return {name: path for name, path in made.items() if path is not None}
+
+
+# --- the thesis's chart ---------------------------------------------------------------------
+def _as_triples(records_or_triple) -> list[tuple[float, float, float]]:
+    def one(r):
+        if isinstance(r, dict):
+            return (float(r["valid_pct"]), float(r["obstacle_pct"]), float(r["static_pct"]))
+        v = tuple(float(x) for x in r)
+        if len(v) != 3:
+            raise ValueError("a validity triple is (valid_pct, obstacle_pct, static_pct)")
+        return v
+
+    r = records_or_triple
+    if isinstance(r, dict) or (isinstance(r, Sequence) and len(r) == 3
+                               and all(isinstance(x, (int, float)) for x in r)):
+        return [one(r)]
+    return [one(x) for x in r]
+
+
+def plot_validity(records_or_triple, path: str | Path, labels: Sequence[str] | None = None,
+                  title: str = "Validation Results") -> Path:
+    """The thesis's Figure 6.3: a green "Valid" bar and an "Invalid" bar stacking obstacle hits
+    (red) under no movement (grey); one such pair per record. Written atomically."""
+    triples = _as_triples(records_or_triple)
+    labels = list(labels) if labels is not None else (
+        [""] if len(triples) == 1 else [str(i) for i in range(len(triples))])
+    if len(labels) != len(triples):
+        raise ValueError(f"{len(labels)} labels for {len(triples)} records")
+    fig = Figure(figsize=(max(4.0, 1.6 * len(triples) + 2), 4))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    x = np.arange(len(triples)) * 2.5
+    valid = [t[0] for t in triples]
+    obst = [t[1] for t in triples]
+    static = [t[2] for t in triples]
+    ax.bar(x, valid, color="green", label="Valid")
+    ax.bar(x + 1, obst, color="red", label="Obstacle Hit")
+    ax.bar(x + 1, static, bottom=obst, color="gray", label="No Movement")
+    ticks = np.concatenate([x, x + 1])
+    names = [f"Valid\n{lab}".strip() for lab in labels] + \
+            [f"Invalid\n{lab}".strip() for lab in labels]
+    ax.set_xticks(ticks, names)
+    ax.set_ylabel("Percentage")
+    ax.set_ylim(0, 100)
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
+    return path

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from benchmarks.stats import bootstrap_ci, iqm
-from benchmarks.study import Cell, cell_relpath
+from benchmarks.folder import Cell, cell_relpath
+from benchmarks.stats import MIN_SEEDS_FOR_CI, bootstrap_ci, iqm
 
 # The thesis's reported figures, the one place they live (its 4x4 setup, Q-table + k-means).
 THESIS = {
@@ -30,7 +30,6 @@ HEADLINE = ["valid_pct", "obstacle_pct", "static_pct", "fidelity", "fidelity_wei
             "n_rules", "n_conditions", "text_lines", "training_seconds", "warmup_seconds",
             "extraction_seconds"]
 _NOT_METRICS = set(ID_COLUMNS) | {"status", "error", "stage"}
-MIN_SEEDS_FOR_CI = 5  # below this a percentile bootstrap over seeds is just [min, max]
 
 # Every column the report shows: what it is, its unit, and which way is better.
 GLOSSARY = {
@@ -92,7 +91,7 @@ GLOSSARY = {
 def load_summary(out: Path, cells: list[Cell]) -> pd.DataFrame:
     """One row per cell: its ids, status and every metric (failed cells carry the error).
     A record that is not valid JSON reads as status "damaged" (a rerun redoes the cell)."""
-    from benchmarks.study import read_json
+    from dzenv.plumbing.files import read_json
 
     rows = []
     for cell in cells:
@@ -285,7 +284,8 @@ def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
     """summary.csv, comparison.csv/.md, the plots and report.md over ``cells`` (the caller
     passes every cell of the study folder); returns their paths."""
     from benchmarks import plots
-    from benchmarks.study import STUDY_FILE, read_json, write_text
+    from benchmarks.folder import STUDY_FILE, write_text
+    from dzenv.plumbing.files import read_json
 
     out = Path(out)
     summary = load_summary(out, cells)

@@ -75,8 +75,8 @@ def expand(names: list[str], available: list[str]) -> list[str]:
 def list_everything() -> str:
     from agents import agent_class, available_agents
     from benchmarks.config import load_presets
-    from extractors import extractor_class
-    from extractors.base import _entry_points
+    from dzenv.plumbing.plugins import plugin_targets
+    from extractors import ENTRY_POINT_GROUP, extractor_class
 
     lines = ["agents (entry points 'dzrules.agents', plugins included):"]
     for name in available_agents():
@@ -84,12 +84,12 @@ def list_everything() -> str:
         lines.append(f"  {name:<10} budget in {cls.budget_unit}; parameters: "
                      f"{_params(cls.param_defaults())}")
     lines.append("extractors (entry points 'dzrules.extractors', plugins included):")
-    for name, ep in sorted(_entry_points().items()):
+    for name, target in plugin_targets(ENTRY_POINT_GROUP).items():
         try:
             detail = f"parameters: {_params(extractor_class(name).param_defaults())}"
         except Exception as exc:  # a broken plugin is listed, not fatal
             detail = f"FAILS TO LOAD: {exc}"
-        lines.append(f"  {name:<10} {ep.value}; {detail}")
+        lines.append(f"  {name:<10} {target}; {detail}")
     lines.append("presets (benchmarks/presets.toml):")
     for name, preset in load_presets().items():
         lines.append(f"  {name:<10} {preset.get('description', '')}")
@@ -121,8 +121,9 @@ def run(args, command: list[str]) -> int:
     from agents import available_agents
     from benchmarks.config import HarnessError, resolve
     from benchmarks.executors import make_executor
+    from benchmarks.folder import cells_on_disk
     from benchmarks.report import write_report
-    from benchmarks.study import cells_on_disk, run_study
+    from benchmarks.study import run_study
     from extractors import available_extractors
 
     if args.n_seeds is not None and args.n_seeds < 1:

@@ -11,6 +11,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy.stats import bootstrap, trim_mean
 
+# Below this many seeds a percentile bootstrap over seeds is just their [min, max]: tables and
+# plots show that range instead, and say so.
+MIN_SEEDS_FOR_CI = 5
+
 
 def iqm(values, axis=None) -> np.ndarray | float:
     """Interquartile mean: the mean of the middle 50% (a 25% trimmed mean), robust to outliers

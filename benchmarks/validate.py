@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from extractors.formats import RuleFormatError, read_thesis_file
-from extractors.validator import ORDERS, plot_validity, validity_of
+from extractors.validator import ORDERS, validity_of
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -107,6 +107,8 @@ def main(argv=None) -> int:
     print(f"static violations: {res['static_pct']:.2f}%")
     print(exact_note(args.rules_file, res, args))
     if args.plot:
+        from benchmarks.plots import plot_validity  # matplotlib only when plotting
+
         try:
             plot_validity(res, args.plot, title=f"Validation Results ({args.rules} rules)")
         except (OSError, ValueError) as exc:

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from dzenv.layout import parse_map
-from dzenv.params import check_choice, check_int, check_number
+from dzenv.plumbing.params import check_choice, check_int, check_number
 from dzenv.world import (
     CHARGE,
     CHARGER,
@@ -20,8 +20,9 @@ from dzenv.world import (
     SURVIVOR,
 )
 
-# ``max_steps=None`` (no step limit) runs the compiled loops with this limit: never reached.
-NO_LIMIT = 2**62
+# The step limit, spelt one way: ``max_steps`` is an int or None (no limit); compiled code
+# reads ``step_limit``, an int that is ``NO_STEP_LIMIT`` where there is none.
+NO_STEP_LIMIT = 0
 # The largest grid side a study may ask for: tabular keys and planners hold 4**cells values.
 MAX_SIZE = 32
 
@@ -97,8 +98,8 @@ class EnvConfig:
 
     @property
     def step_limit(self) -> int:
-        """``max_steps`` as an integer for compiled loops (``NO_LIMIT`` without a limit)."""
-        return NO_LIMIT if self.max_steps is None else self.max_steps
+        """``max_steps`` as an integer for compiled code (``NO_STEP_LIMIT``, 0, without one)."""
+        return NO_STEP_LIMIT if self.max_steps is None else self.max_steps
 
     @property
     def rewards(self) -> tuple[float, float, float]:

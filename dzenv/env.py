@@ -9,17 +9,21 @@ import numpy as np
 from gymnasium import spaces
 
 from dzenv.config import EnvConfig
-from dzenv.layout import format_grid, parse_map
-from dzenv.render import render_rgb
-from dzenv.world import (
-    REWARD_MOVE,
-    REWARD_OBSTACLE,
-    REWARD_RESCUE,
-    count_survivors,
-    is_terminal,
-    sample_layout,
-    step_world,
+from dzenv.episode import (
+    EP_BATTERY,
+    EP_COL,
+    EP_LEFT,
+    EP_ROW,
+    EP_SIZE,
+    EP_STEPS,
+    make_world,
+    reset_episode,
+    start_episode,
+    step_episode,
 )
+from dzenv.layout import format_grid
+from dzenv.render import render_rgb
+from dzenv.world import needs_draw
 
 
 @dataclass
@@ -45,10 +49,11 @@ class DisasterZoneEnv(gym.Env):
     ends on a charger, which adds three. The episode is won when nobody is left to rescue and
     lost when the battery runs out.
 
-    The rules are written once, as compiled functions on plain arrays, in ``dzenv.world``
-    (``step_world``, ``is_terminal``, ``sample_layout``); this class is a thin Gymnasium shell
-    around them, and the fast tabular loops and ``dzenv.vector.DisasterZoneVecEnv`` call the
-    very same functions. Two rule sets exist, chosen by ``rules`` (see Version History).
+    The rules are written once, as compiled functions on plain arrays: the step in
+    ``dzenv.world`` and the episode around it (reset, termination, truncation, counters) in
+    ``dzenv.episode``. This class is a thin Gymnasium shell around ``dzenv.episode``, and the
+    vector environment, the compiled tabular learner and the two-level agent call the very same
+    functions. Two rule sets exist, chosen by ``rules`` (see Version History).
 
     Grid codes (``dzenv.world``): 0 empty, 1 obstacle, 2 survivor, 3 charger. The agent is not
     stored in the grid; its position travels beside it. Map strings (``layout``,
@@ -145,8 +150,9 @@ class DisasterZoneEnv(gym.Env):
                     reward_obstacle=-3.0, reward_rescue=4.0, start="random",
                     render_mode=None)
     ```
-    ``dzenv.EnvConfig`` checks them (available as ``self.config``); a bad value raises a
-    one-line ``ValueError`` naming it and what is allowed. Integer arguments take ints or
+    The keyword arguments other than ``render_mode`` are ``dzenv.EnvConfig``'s fields, which
+    checks them (available as ``self.config``); a bad value raises a one-line ``ValueError``
+    naming it and what is allowed, an unknown name a ``TypeError``. Integer arguments take ints or
     NumPy integers (stored as int), never bools or floats.
 
     - ``size``: the side of the square grid, 2..32.
@@ -192,43 +198,18 @@ class DisasterZoneEnv(gym.Env):
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
-    def __init__(
-        self,
-        size: int = 4,
-        n_obstacles: int = 5,
-        n_survivors: int = 4,
-        n_chargers: int = 2,
-        max_battery: int = 20,
-        max_steps: int | None = 100,
-        rules: str = "v1",
-        layout: str | None = None,
-        reward_move: float = REWARD_MOVE,
-        reward_obstacle: float = REWARD_OBSTACLE,
-        reward_rescue: float = REWARD_RESCUE,
-        start: str = "random",
-        render_mode: str | None = None,
-    ):
-        self.config = EnvConfig(
-            size=size,
-            n_obstacles=n_obstacles,
-            n_survivors=n_survivors,
-            n_chargers=n_chargers,
-            max_battery=max_battery,
-            max_steps=max_steps,
-            rules=rules,
-            layout=layout,
-            reward_move=reward_move,
-            reward_obstacle=reward_obstacle,
-            reward_rescue=reward_rescue,
-            start=start,
-        )
+    def __init__(self, render_mode: str | None = None, **config):
+        # The environment's parameters are exactly ``EnvConfig``'s fields (listed above), so a
+        # new one is declared once, there.
+        self.config = EnvConfig(**config)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None, 'ansi' or 'rgb_array'; got {render_mode!r}"
             )
         self.render_mode = render_mode
         cfg = self.config
-        self._fixed = parse_map(layout) if layout is not None else None
+        self._world = make_world(cfg)
+        self._draws = bool(needs_draw(self._world))
         self.observation_space = spaces.Dict(
             {
                 "grid": spaces.Box(0, 3, shape=(cfg.n_rows, cfg.n_cols), dtype=np.int8),
@@ -241,19 +222,26 @@ class DisasterZoneEnv(gym.Env):
             }
         )
         self.action_space = spaces.Discrete(4)
-        self._state: DZState | None = None
-        self._survivors_left = 0
+        # The episode as ``dzenv.episode`` keeps it: the grid and the counters.
+        self._grid = np.zeros((cfg.n_rows, cfg.n_cols), np.int8)
+        self._ep = np.zeros(EP_SIZE, np.int64)
+        self._started = False
 
     # --- state access, for validators and planners -------------------------------------
     @property
     def steps_taken(self) -> int:
         """Steps since the last reset (views that show the time left read it)."""
-        return 0 if self._state is None else self._state.steps
+        return int(self._ep[EP_STEPS])
+
+    @property
+    def _agent_pos(self) -> tuple[int, int]:
+        return int(self._ep[EP_ROW]), int(self._ep[EP_COL])
 
     def get_state(self) -> DZState:
-        if self._state is None:
+        if not self._started:
             raise RuntimeError("call reset() before get_state()")
-        return self._state.copy()
+        return DZState(self._grid.copy(), self._agent_pos, int(self._ep[EP_BATTERY]),
+                       int(self._ep[EP_STEPS]))
 
     def set_state(self, state: DZState) -> None:
         """Put the environment into ``state`` (a copy is taken)."""
@@ -273,67 +261,55 @@ class DisasterZoneEnv(gym.Env):
             raise ValueError(f"battery must lie in 0..{cfg.battery_cap}, got {state.battery!r}")
         if steps < 0:
             raise ValueError(f"steps must be at least 0, got {state.steps!r}")
-        self._state = DZState(grid.copy(), (r, c), battery, steps)
-        self._survivors_left = int(count_survivors(grid))
+        self._grid[:, :] = grid
+        start_episode(self._world, self._grid, self._ep, r, c)
+        self._ep[EP_BATTERY], self._ep[EP_STEPS] = battery, steps
+        self._started = True
 
     # --- Gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        cfg = self.config
-        if self._fixed is not None:
-            grid, (r, c) = self._fixed[0].copy(), self._fixed[1]
-        else:
-            grid, r, c = sample_layout(
-                self.np_random, cfg.n_rows, cfg.n_cols,
-                cfg.n_obstacles, cfg.n_survivors, cfg.n_chargers, cfg.corner,
-            )
-        self.set_state(DZState(grid, (int(r), int(c)), cfg.max_battery, 0))
+        reset_episode(self._world, self.np_random, self._grid, self._ep)
+        self._started = True
         return self._obs(), self._info(hit=False, rescued=False)
 
     def step(self, action):
-        if self._state is None:
+        if not self._started:
             raise RuntimeError("call reset() before step()")
         if not self.action_space.contains(action):
             raise ValueError(f"action must be 0 Up, 1 Down, 2 Left or 3 Right; got {action!r}")
-        cfg, s = self.config, self._state
-        r, c, battery, reward, hit, rescued = step_world(
-            s.grid, s.agent_pos[0], s.agent_pos[1], s.battery, int(action),
-            cfg.max_battery, cfg.thesis, cfg.rewards,
-        )
-        s.agent_pos, s.battery, s.steps = (int(r), int(c)), int(battery), s.steps + 1
-        self._survivors_left -= int(rescued)
-        terminated = bool(is_terminal(self._survivors_left, s.battery))
-        truncated = s.steps >= cfg.step_limit
-        return self._obs(), float(reward), terminated, truncated, self._info(hit, rescued)
+        u = self.np_random.random() if self._draws else 0.0
+        reward, terminated, truncated, hit, rescued = step_episode(
+            self._world, self._grid, self._ep, int(action), u)
+        return (self._obs(), float(reward), bool(terminated), bool(truncated),
+                self._info(hit, rescued))
 
     def render(self):
-        if self._state is None or self.render_mode is None:
+        if not self._started or self.render_mode is None:
             return None
+        battery = int(self._ep[EP_BATTERY])
         if self.render_mode == "ansi":
-            s = self._state
             return (
-                f"{format_grid(s.grid, s.agent_pos)}\n"
-                f"battery {s.battery}/{self.config.max_battery}  "
-                f"survivors left {self._survivors_left}\n"
+                f"{format_grid(self._grid, self._agent_pos)}\n"
+                f"battery {battery}/{self.config.max_battery}  "
+                f"survivors left {int(self._ep[EP_LEFT])}\n"
             )
-        return render_rgb(self._state.grid, self._state.agent_pos,
-                          self._state.battery, self.config.max_battery)
+        return render_rgb(self._grid, self._agent_pos, battery, self.config.max_battery)
 
     def _obs(self) -> dict:
-        s = self._state
         return {
-            "grid": s.grid.copy(),
-            "agent": np.array(s.agent_pos, dtype=np.int64),
-            "battery": np.array([min(s.battery, self.config.battery_cap)], dtype=np.int64),
+            "grid": self._grid.copy(),
+            "agent": self._ep[[EP_ROW, EP_COL]].copy(),
+            "battery": np.array([min(int(self._ep[EP_BATTERY]), self.config.battery_cap)],
+                                dtype=np.int64),
         }
 
     def _info(self, hit: bool, rescued: bool) -> dict:
-        s = self._state
         return {
-            "agent_pos": s.agent_pos,
-            "battery": s.battery,
-            "survivors_left": self._survivors_left,
+            "agent_pos": self._agent_pos,
+            "battery": int(self._ep[EP_BATTERY]),
+            "survivors_left": int(self._ep[EP_LEFT]),
             "hit_obstacle": bool(hit),
             "rescued": bool(rescued),
-            "steps": s.steps,
+            "steps": int(self._ep[EP_STEPS]),
         }

@@ -20,7 +20,7 @@ import numpy as np
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
-from dzenv.params import check_int
+from dzenv.plumbing.params import check_int
 from dzenv.rollout import episode_cap, rollout
 
 EVAL_SEED_BASE = 1_000_000_000

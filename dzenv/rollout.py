@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 import dzenv
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
-from dzenv.params import check_int
+from dzenv.plumbing.params import check_int
 
 Policy = Callable[[StateBatch], np.ndarray]
 

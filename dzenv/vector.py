@@ -1,20 +1,30 @@
-"""N DisasterZone worlds stepped in one compiled call, as a Stable-Baselines3 ``VecEnv``.
+"""N DisasterZone worlds stepped in one compiled call, as a Gymnasium ``VectorEnv``.
 
-The rules are ``dzenv.world``'s (``step_world``, ``is_terminal``, ``sample_layout``) and the
-observation is ``dzenv.wrappers.egocentric_encode``: the same compiled functions the
-Gymnasium environment and ``EgocentricObservation`` use. World ``i`` draws its layouts from its
-own generator, made as Gymnasium makes ``Env.np_random`` (``seeding.np_random``), so with
-``seed(s)`` it plays exactly the layouts of ``DisasterZoneEnv.reset(seed=s + i)`` followed by
-auto-resets without a seed, as ``DummyVecEnv`` of the ordinary environments does.
+Each world plays ``dzenv.episode``'s episode (the functions ``DisasterZoneEnv`` calls) and is
+observed through ``dzenv.wrappers.egocentric_encode``, the encoder of
+``EgocentricObservation``. World ``i`` draws from its own generator, made as Gymnasium makes
+``Env.np_random``, so ``reset(seed=s)`` plays exactly the episodes of
+``DisasterZoneEnv.reset(seed=s + i)`` followed by resets without a seed, as Gymnasium's
+``SyncVectorEnv`` of the ordinary environments does. Nothing here imports an RL library: the
+Stable-Baselines3 ``VecEnv`` face is ``agents.sb3_vec``.
 
-Auto-reset follows SB3: a finished world's last observation is in
-``infos[i]["terminal_observation"]`` and the returned observation is the new episode's;
-``infos[i]["TimeLimit.truncated"]`` marks a time limit. Every finished episode also gets
-``infos[i]["episode"]`` (Monitor's ``r``, ``l``, ``t`` plus ``rescued``, ``survivors`` and
-``battery_out``) and ``survivors_left``. ``infos="full"`` adds the ordinary environment's
-per-step info to every world at every step (``agent_pos``, ``battery``, ``survivors_left``,
-``hit_obstacle``, ``rescued``, ``steps``); the default ``"episode"`` leaves the other worlds'
-dicts empty, which is what keeps stepping cheap.
+Both of Gymnasium 1.x's autoreset modes (``metadata["autoreset_mode"]``):
+
+- ``"next-step"`` (Gymnasium's default, what RLlib's runners assume): the step that ends an
+  episode returns its last observation; the world's next ``step`` ignores its action, resets
+  it and returns the new episode's first observation with reward 0 and both flags False.
+- ``"same-step"`` (what SB3 does and TorchRL requires): the step that ends an episode resets
+  the world at once and returns the new episode's first observation; the last one is in
+  ``infos["final_obs"][i]`` (``infos["_final_obs"]`` marks which) and the finished step's info
+  in ``infos["final_info"]``.
+
+Infos, in Gymnasium's vector form (a dict of arrays, each key ``k`` with a mask ``"_k"``):
+every step that ends an episode sets ``infos["episode"]`` for those worlds (``r`` return,
+``l`` length, ``t`` seconds since the env was made, ``rescued``, ``survivors``,
+``battery_out``), as ``RecordEpisodeStatistics`` does. ``infos="full"`` adds, for every world
+at every step, the ordinary environment's info (``agent_pos``, ``battery``,
+``survivors_left``, ``hit_obstacle``, ``rescued``, ``steps``); the default ``"episode"``
+leaves it out, which is what keeps stepping cheap.
 """
 
 from __future__ import annotations
@@ -24,13 +34,26 @@ import time
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 from numba import njit, typed
-from stable_baselines3.common.vec_env import VecEnv
 
 from dzenv.config import EnvConfig
-from dzenv.layout import parse_map
-from dzenv.params import check_int
-from dzenv.world import is_terminal, sample_layout, step_world
+from dzenv.episode import (
+    EP_BATTERY,
+    EP_COL,
+    EP_LEFT,
+    EP_ROW,
+    EP_SIZE,
+    EP_START,
+    EP_STEPS,
+    make_world,
+    reset_episode,
+    step_draw,
+    step_episode,
+)
+from dzenv.plumbing.params import OneOf, check_int
+from dzenv.world import needs_draw
 from dzenv.wrappers import (
     check_egocentric_args,
     egocentric_encode,
@@ -39,251 +62,268 @@ from dzenv.wrappers import (
 )
 
 INFO_MODES = ("episode", "full")
+AUTORESET_MODES = {"next-step": AutoresetMode.NEXT_STEP, "same-step": AutoresetMode.SAME_STEP}
 
 
 @njit(cache=True)
-def _reset_world(i, rngs, grids, rows, cols, batteries, steps, left, starts, returns, fixed,
-                 fixed_grid, fixed_row, fixed_col, n_obstacles, n_survivors, n_chargers, corner,
-                 max_battery):
-    if fixed:
-        grids[i, :, :] = fixed_grid
-        rows[i], cols[i] = fixed_row, fixed_col
-    else:
-        n_rows, n_cols = grids.shape[1], grids.shape[2]
-        grid, r, c = sample_layout(rngs[i], n_rows, n_cols, n_obstacles, n_survivors,
-                                   n_chargers, corner)
-        grids[i, :, :] = grid
-        rows[i], cols[i] = r, c
-    n = 0
-    for v in grids[i].ravel():
-        if v == 2:
-            n += 1
-    batteries[i] = max_battery
-    steps[i] = 0
-    left[i] = n
-    starts[i] = n
-    returns[i] = 0.0
+def _encode(out, world, grid, ep, view):
+    radius, max_steps, time_scalar, time_levels = view
+    egocentric_encode(out, grid, ep[EP_ROW], ep[EP_COL], min(ep[EP_BATTERY], world.battery_cap),
+                      ep[EP_STEPS], radius, world.max_battery, max_steps, time_scalar,
+                      time_levels)
 
 
 @njit(cache=True)
-def _reset_all(which, rngs, grids, rows, cols, batteries, steps, left, starts, returns, fixed,
-               fixed_grid, fixed_row, fixed_col, n_obstacles, n_survivors, n_chargers, corner,
-               max_battery, battery_cap, radius, max_steps, time_scalar, time_levels, obs):
+def _reset_worlds(world, view, rngs, grids, eps, returns, which, obs):
     for i in range(len(grids)):
         if which[i]:
-            _reset_world(i, rngs, grids, rows, cols, batteries, steps, left, starts, returns,
-                         fixed, fixed_grid, fixed_row, fixed_col, n_obstacles, n_survivors,
-                         n_chargers, corner, max_battery)
-            egocentric_encode(obs[i], grids[i], rows[i], cols[i], min(batteries[i], battery_cap),
-                              steps[i], radius, max_battery, max_steps, time_scalar, time_levels)
+            reset_episode(world, rngs[i], grids[i], eps[i])
+            returns[i] = 0.0
+            _encode(obs[i], world, grids[i], eps[i], view)
 
 
 @njit(cache=True)
-def _step_all(actions, rngs, grids, rows, cols, batteries, steps, left, starts, returns, fixed,
-              fixed_grid, fixed_row, fixed_col, n_obstacles, n_survivors, n_chargers, corner,
-              max_battery, battery_cap, thesis, rewards, step_limit, radius, max_steps,
-              time_scalar, time_levels, obs, terminal_obs, rew, term, trunc, hit, rescued,
-              out_row, out_col, out_battery, out_left, out_steps, ep_return, ep_rescued,
-              ep_survivors):
+def _step_worlds(world, view, same_step, rngs, grids, eps, returns, pending, actions, obs,
+                 final_obs, rew, term, trunc, hit, rescued, done, after, stats_r, stats_i):
+    """Step every world. ``after`` gets each world's counters after its step (before any
+    reset), ``pending`` marks next-step worlds to reset, and a finished episode's return goes
+    to ``stats_r`` and its length, rescues and survivors to ``stats_i`` (zeros elsewhere).
+    Returns how many episodes ended, or -1 (nothing stepped) if an action is not 0..3."""
     for i in range(len(grids)):
-        r, c, b, reward, h, s = step_world(grids[i], rows[i], cols[i], batteries[i], actions[i],
-                                           max_battery, thesis, rewards)
-        rows[i], cols[i], batteries[i] = r, c, b
-        steps[i] += 1
-        if s:
-            left[i] -= 1
-        returns[i] += reward
-        rew[i] = reward
-        hit[i], rescued[i] = h, s
-        term[i] = is_terminal(left[i], b)
-        trunc[i] = steps[i] >= step_limit
-        out_row[i], out_col[i], out_battery[i] = r, c, b
-        out_left[i], out_steps[i] = left[i], steps[i]
-        if term[i] or trunc[i]:
-            egocentric_encode(terminal_obs[i], grids[i], r, c, min(b, battery_cap), steps[i],
-                              radius, max_battery, max_steps, time_scalar, time_levels)
-            ep_return[i], ep_rescued[i], ep_survivors[i] = returns[i], starts[i] - left[i], \
-                starts[i]
-            _reset_world(i, rngs, grids, rows, cols, batteries, steps, left, starts, returns,
-                         fixed, fixed_grid, fixed_row, fixed_col, n_obstacles, n_survivors,
-                         n_chargers, corner, max_battery)
-        egocentric_encode(obs[i], grids[i], rows[i], cols[i], min(batteries[i], battery_cap),
-                          steps[i], radius, max_battery, max_steps, time_scalar, time_levels)
+        if actions[i] < 0 or actions[i] > 3:
+            return -1
+    n_done = 0
+    for i in range(len(grids)):
+        stats_r[i] = 0.0
+        stats_i[i, :] = 0
+        if pending[i]:
+            pending[i] = False
+            reset_episode(world, rngs[i], grids[i], eps[i])
+            returns[i] = 0.0
+            rew[i], term[i], trunc[i], hit[i], rescued[i] = 0.0, False, False, False, False
+            done[i] = False
+            after[i, :] = eps[i]
+            _encode(obs[i], world, grids[i], eps[i], view)
+            continue
+        # ``rngs[i]`` only where a step draws: fetching a generator from the list costs.
+        u = step_draw(world, rngs[i]) if needs_draw(world) else 0.0
+        r, t, tr, h, s = step_episode(world, grids[i], eps[i], actions[i], u)
+        returns[i] += r
+        rew[i], term[i], trunc[i], hit[i], rescued[i] = r, t, tr, h, s
+        done[i] = t or tr
+        after[i, :] = eps[i]
+        if done[i]:
+            n_done += 1
+            stats_r[i] = returns[i]
+            stats_i[i, 0] = eps[i, EP_STEPS]
+            stats_i[i, 1] = eps[i, EP_START] - eps[i, EP_LEFT]
+            stats_i[i, 2] = eps[i, EP_START]
+            stats_i[i, 3] = eps[i, EP_BATTERY] <= 0
+            if same_step:
+                _encode(final_obs[i], world, grids[i], eps[i], view)
+                reset_episode(world, rngs[i], grids[i], eps[i])
+                returns[i] = 0.0
+            else:
+                pending[i] = True
+        _encode(obs[i], world, grids[i], eps[i], view)
+    return n_done
 
 
-class DisasterZoneVecEnv(VecEnv):
+class DisasterZoneVectorEnv(VectorEnv):
     """``n_envs`` worlds of ``config`` on the egocentric view (``radius``, ``time_scalar``,
-    ``time_levels`` as ``EgocentricObservation``).
-
-    World ``i`` after ``seed(s)`` starts as ``DisasterZoneEnv().reset(seed=s + i)`` does, and
-    finished worlds reset themselves (SB3's auto-reset):
+    ``time_levels`` as ``EgocentricObservation``), resetting themselves in
+    ``autoreset_mode`` ``"next-step"`` (default) or ``"same-step"``:
 
     >>> import numpy as np
     >>> from dzenv import DisasterZoneEnv, EgocentricObservation, EnvConfig
-    >>> venv = DisasterZoneVecEnv(EnvConfig(), n_envs=4)
-    >>> venv.seed(0)
-    [0, 1, 2, 3]
-    >>> obs = venv.reset()
+    >>> venv = DisasterZoneVectorEnv(EnvConfig(), n_envs=4, autoreset_mode="same-step")
+    >>> obs, infos = venv.reset(seed=0)
     >>> obs.shape  # 4 planes of 7x7, battery 0..20, battery / 20
     (4, 218)
     >>> single, _ = EgocentricObservation(DisasterZoneEnv()).reset(seed=2)
     >>> bool(np.array_equal(obs[2], single))
     True
     >>> rng = np.random.default_rng(0)
-    >>> dones = np.zeros(4, dtype=bool)
-    >>> while not dones.any():
-    ...     obs, rewards, dones, infos = venv.step(rng.integers(0, 4, size=4))
-    >>> sorted(infos[int(np.flatnonzero(dones)[0])]["episode"])
-    ['battery_out', 'l', 'r', 'rescued', 'survivors', 't']
+    >>> done = np.zeros(4, dtype=bool)
+    >>> while not done.any():
+    ...     obs, rewards, terminated, truncated, infos = venv.step(rng.integers(0, 4, size=4))
+    ...     done = terminated | truncated
+    >>> sorted(infos["episode"]), bool((infos["_final_obs"] == done).all())
+    (['battery_out', 'l', 'r', 'rescued', 'survivors', 't'], True)
     """
 
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
     def __init__(self, config: EnvConfig, n_envs: int, radius: int = 3,
-                 time_scalar: bool = False, time_levels: int = 0, infos: str = "episode"):
+                 time_scalar: bool = False, time_levels: int = 0, infos: str = "episode",
+                 autoreset_mode: str = "next-step"):
         if not isinstance(config, EnvConfig):
             raise ValueError(f"config must be a dzenv.EnvConfig, got {type(config).__name__}")
         check_int("n_envs", n_envs, 1, 1_000_000)
         check_egocentric_args(radius, time_scalar, time_levels)
-        if infos not in INFO_MODES:
-            raise ValueError(f"infos must be one of {', '.join(INFO_MODES)}; got {infos!r}")
+        OneOf(*INFO_MODES).check("infos", infos)
+        OneOf(*AUTORESET_MODES).check("autoreset_mode", autoreset_mode)
         self.config, self.radius = config, int(radius)
         self.time_scalar, self.time_levels = bool(time_scalar), int(time_levels)
         self.full_infos = infos == "full"
+        self.autoreset_mode = AUTORESET_MODES[autoreset_mode]
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.render_mode = None
         n, cfg = int(n_envs), config
-        super().__init__(n, egocentric_space(self.radius, cfg.max_battery, cfg.max_steps,
-                                             cfg.battery_cap, self.time_scalar,
-                                             self.time_levels), spaces.Discrete(4))
+        self.num_envs = n
+        self.single_observation_space = egocentric_space(
+            self.radius, cfg.max_battery, cfg.max_steps, cfg.battery_cap, self.time_scalar,
+            self.time_levels)
+        self.single_action_space = spaces.Discrete(4)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
         dim = egocentric_size(self.radius, cfg.max_battery, cfg.max_steps, self.time_scalar,
                               self.time_levels)
-        if cfg.layout is not None:
-            grid, (r, c) = parse_map(cfg.layout)
-            self._fixed = (True, grid.astype(np.int8), int(r), int(c))
-        else:
-            self._fixed = (False, np.zeros((cfg.n_rows, cfg.n_cols), np.int8), 0, 0)
+        self._world = make_world(cfg)
+        self._view = (self.radius, int(cfg.step_limit), self.time_scalar, self.time_levels)
         z = np.zeros
         self._grids = z((n, cfg.n_rows, cfg.n_cols), np.int8)
-        self._rows, self._cols = z(n, np.int64), z(n, np.int64)
-        self._batteries, self._steps = z(n, np.int64), z(n, np.int64)
-        self._left, self._starts, self._returns = z(n, np.int64), z(n, np.int64), z(n)
-        self._obs, self._terminal_obs = z((n, dim), np.float32), z((n, dim), np.float32)
-        self._rew = z(n, np.float32)
+        self._eps, self._after = z((n, EP_SIZE), np.int64), z((n, EP_SIZE), np.int64)
+        self._returns, self._stats_r, self._stats_i = z(n), z(n), z((n, 4), np.int64)
+        self._done = z(n, np.bool_)
+        self._pending = z(n, np.bool_)
+        self._obs, self._final_obs = z((n, dim), np.float32), z((n, dim), np.float32)
+        self._rew = z(n)
         self._term, self._trunc = z(n, np.bool_), z(n, np.bool_)
         self._hit, self._rescued = z(n, np.bool_), z(n, np.bool_)
-        self._out = [z(n, np.int64) for _ in range(5)]  # row, col, battery, left, steps
-        self._ep_return, self._ep_rescued, self._ep_survivors = z(n), z(n, np.int64), \
-            z(n, np.int64)
         self._generators: list[np.random.Generator | None] = [None] * n
         self._rngs = None
-        self._actions = None
-        self._started = False
         self._t0 = time.perf_counter()
 
-    # --- the compiled calls' shared arguments ----------------------------------------------
-    def _world_args(self):
-        cfg = self.config
-        fixed, fgrid, frow, fcol = self._fixed
-        return (self._rngs, self._grids, self._rows, self._cols, self._batteries, self._steps,
-                self._left, self._starts, self._returns, fixed, fgrid, frow, fcol,
-                cfg.n_obstacles, cfg.n_survivors, cfg.n_chargers, cfg.corner, cfg.max_battery)
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        return tuple(self._generators)
 
-    def _view_args(self):
-        cfg = self.config
-        return (self.radius, 0 if cfg.max_steps is None else cfg.max_steps, self.time_scalar,
-                self.time_levels)
-
-    # --- VecEnv API ------------------------------------------------------------------------
-    def reset(self):
-        for i, seed in enumerate(self._seeds):
-            if seed is not None or self._generators[i] is None:
-                self._generators[i] = seeding.np_random(seed)[0]
+    # --- Gymnasium VectorEnv API ---------------------------------------------------------
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        """Reset every world: ``seed`` an int (world ``i`` gets ``seed + i``), a list of one
+        int-or-None per world, or None (each world's generator goes on)."""
+        n = self.num_envs
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, int | np.integer):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be an int, None or {n} seeds; got {len(seeds)}")
+        for i, s in enumerate(seeds):
+            if s is not None or self._generators[i] is None:
+                self._generators[i] = seeding.np_random(s)[0]
         self._rngs = typed.List(self._generators)
-        cfg = self.config
-        _reset_all(np.ones(self.num_envs, np.bool_), *self._world_args(), cfg.battery_cap,
-                   *self._view_args(), self._obs)
-        self._reset_seeds()
-        self._reset_options()
-        self._started = True
-        self.reset_infos = [self._step_info(i) for i in range(self.num_envs)] \
-            if self.full_infos else [{} for _ in range(self.num_envs)]
-        return self._obs.copy()
+        self._pending[:] = False
+        _reset_worlds(self._world, self._view, self._rngs, self._grids, self._eps,
+                      self._returns, np.ones(n, np.bool_), self._obs)
+        infos = self._full_info(self._eps, np.zeros(n, bool), np.zeros(n, bool)) \
+            if self.full_infos else {}
+        return self._obs.copy(), infos
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = actions
+    def step(self, actions):
+        n_done = self.step_arrays(actions)
+        same_step = self.autoreset_mode == AutoresetMode.SAME_STEP
+        infos = {}
+        if self.full_infos:
+            # Same-step: the top level is each world's state now (a finished world's new
+            # episode), the finished step's own info is in final_info (as SyncVectorEnv).
+            infos = self._full_info(self._eps if same_step else self._after, self._hit,
+                                    self._rescued, reset=self._done if same_step else None)
+        if n_done:
+            done = self._done.copy()
+            s = self._stats_i
+            infos["episode"] = {
+                "r": self._stats_r.copy(), "l": s[:, 0].copy(), "t": np.full(
+                    self.num_envs, self.elapsed()),
+                "rescued": s[:, 1].copy(), "survivors": s[:, 2].copy(),
+                "battery_out": s[:, 3].astype(bool)}
+            infos["_episode"] = done
+            if same_step:
+                final = np.full(self.num_envs, None, dtype=object)
+                for i in np.flatnonzero(done):
+                    final[i] = self._final_obs[i].copy()
+                infos["final_obs"], infos["_final_obs"] = final, done
+                infos["final_info"] = self._full_info(self._after, self._hit, self._rescued) \
+                    if self.full_infos else {"survivors_left": self._after[:, EP_LEFT].copy(),
+                                             "_survivors_left": done}
+                infos["_final_info"] = done
+        return self._obs.copy(), self._rew.copy(), self._term.copy(), self._trunc.copy(), infos
 
-    def step_wait(self):
-        if not self._started:
+    def step_arrays(self, actions) -> int:
+        """The step without Gymnasium's info dict, for adapters (``agents.sb3_vec``): returns
+        how many episodes ended and leaves the results in the env's own buffers, valid until
+        the next step: ``obs_buf``, ``rewards_buf``, ``terminated_buf``, ``truncated_buf``,
+        ``done_buf``, ``final_obs_buf`` (same-step), ``after_buf`` (counters after the step, as
+        ``dzenv.episode``'s ``ep``) and ``episode_buf`` (return; length, rescued, survivors,
+        battery ran out)."""
+        if self._rngs is None:
             raise RuntimeError("call reset() before step()")
-        actions = np.asarray(self._actions)
-        if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer) \
-                or ((actions < 0) | (actions > 3)).any():
+        actions = np.asarray(actions)
+        n_done = -1
+        if actions.shape == (self.num_envs,) and actions.dtype.kind in "iu":
+            n_done = _step_worlds(
+                self._world, self._view, self.autoreset_mode == AutoresetMode.SAME_STEP,
+                self._rngs, self._grids, self._eps, self._returns, self._pending,
+                actions.astype(np.int64, copy=False), self._obs, self._final_obs, self._rew,
+                self._term, self._trunc, self._hit, self._rescued, self._done, self._after,
+                self._stats_r, self._stats_i)
+        if n_done < 0:
             raise ValueError(f"actions must be {self.num_envs} integers 0..3 (Up, Down, Left, "
                              f"Right); got {actions!r}")
-        cfg = self.config
-        _step_all(actions.astype(np.int64), *self._world_args(), cfg.battery_cap, cfg.thesis,
-                  cfg.rewards, cfg.step_limit, *self._view_args(), self._obs,
-                  self._terminal_obs, self._rew, self._term, self._trunc, self._hit,
-                  self._rescued, *self._out, self._ep_return, self._ep_rescued,
-                  self._ep_survivors)
-        dones = self._term | self._trunc
-        if self.full_infos:
-            infos = [self._step_info(i, after_step=True) for i in range(self.num_envs)]
-            for i, info in enumerate(infos):
-                info["TimeLimit.truncated"] = bool(self._trunc[i] and not self._term[i])
-        else:
-            infos = [{} for _ in range(self.num_envs)]
-        for i in np.flatnonzero(dones):
-            info = infos[i]
-            if not self.full_infos:
-                info["TimeLimit.truncated"] = bool(self._trunc[i] and not self._term[i])
-                info["survivors_left"] = int(self._out[3][i])
-            info["terminal_observation"] = self._terminal_obs[i].copy()
-            info["episode"] = {
-                "r": float(self._ep_return[i]), "l": int(self._out[4][i]),
-                "t": round(time.perf_counter() - self._t0, 6),
-                "rescued": int(self._ep_rescued[i]), "survivors": int(self._ep_survivors[i]),
-                "battery_out": bool(self._out[2][i] <= 0),
-            }
-            if self.full_infos:
-                self.reset_infos[i] = self._step_info(i)
-        return self._obs.copy(), self._rew.copy(), dones, infos
+        return n_done
 
-    def _step_info(self, i: int, after_step: bool = False) -> dict:
-        """The ordinary environment's info: after a step (the state before any auto-reset) or
-        after a reset (the new episode's)."""
-        if after_step:
-            row, col, battery, left, steps = (int(a[i]) for a in self._out)
-            return {"agent_pos": (row, col), "battery": battery, "survivors_left": left,
-                    "hit_obstacle": bool(self._hit[i]), "rescued": bool(self._rescued[i]),
-                    "steps": steps}
-        return {"agent_pos": (int(self._rows[i]), int(self._cols[i])),
-                "battery": int(self._batteries[i]), "survivors_left": int(self._left[i]),
-                "hit_obstacle": False, "rescued": False, "steps": int(self._steps[i])}
+    @property
+    def obs_buf(self):
+        return self._obs
 
-    def close(self) -> None:
+    @property
+    def rewards_buf(self):
+        return self._rew
+
+    @property
+    def terminated_buf(self):
+        return self._term
+
+    @property
+    def truncated_buf(self):
+        return self._trunc
+
+    @property
+    def done_buf(self):
+        return self._done
+
+    @property
+    def final_obs_buf(self):
+        return self._final_obs
+
+    @property
+    def after_buf(self):
+        return self._after
+
+    @property
+    def episode_buf(self):
+        return self._stats_r, self._stats_i
+
+    def elapsed(self) -> float:
+        """Seconds since the env was made (``episode["t"]``, as Monitor's)."""
+        return round(time.perf_counter() - self._t0, 6)
+
+    def _full_info(self, eps, hit, rescued, reset=None) -> dict:
+        """The ordinary environment's info for every world, from counters ``eps``; worlds in
+        ``reset`` read as just reset (no hit, no rescue)."""
+        n = self.num_envs
+        hit, rescued = hit.copy(), rescued.copy()
+        if reset is not None:
+            hit[reset] = rescued[reset] = False
+        info = {"agent_pos": eps[:, [EP_ROW, EP_COL]].copy(), "battery": eps[:, EP_BATTERY].copy(),
+                "survivors_left": eps[:, EP_LEFT].copy(), "hit_obstacle": hit,
+                "rescued": rescued, "steps": eps[:, EP_STEPS].copy()}
+        for key in list(info):
+            info["_" + key] = np.ones(n, dtype=bool)
+        return info
+
+    def close_extras(self, **kwargs) -> None:
         pass
-
-    def _indices(self, indices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
-
-    def get_attr(self, attr_name, indices=None):
-        # Every world shares the one configuration; the attributes are the vector env's own.
-        if attr_name in ("render_mode", "config", "radius", "time_scalar", "time_levels"):
-            return [getattr(self, attr_name)] * len(self._indices(indices))
-        raise AttributeError(f"DisasterZoneVecEnv worlds have no attribute {attr_name!r}")
-
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        raise AttributeError(f"DisasterZoneVecEnv worlds cannot set {attr_name!r}: they are "
-                             f"arrays, not objects")
-
-    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        raise AttributeError(f"DisasterZoneVecEnv worlds have no method {method_name!r}")
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False] * len(self._indices(indices))
-
-    def get_images(self):
-        raise NotImplementedError("DisasterZoneVecEnv does not render")

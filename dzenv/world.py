@@ -31,6 +31,36 @@ START_MODES = ("random", "corner")
 
 _DROW = np.array([-1, 1, 0, 0], dtype=np.int64)
 _DCOL = np.array([0, 0, -1, 1], dtype=np.int64)
+# The most outcomes one move can have.
+MAX_OUTCOMES = 1
+
+
+# --- the transition model: where a chosen action actually moves ----------------------------
+# Everything a step leaves to chance lives here, read from the episode's constants ``world``
+# (``dzenv.episode.World``). Players draw through it (``needs_draw``, ``direction_of``);
+# planners and the validator read its distribution (``move_outcomes``). A new dynamics variant
+# is one change here plus its ``EnvConfig`` and ``World`` fields.
+
+@njit(cache=True)
+def move_outcomes(world, action, dirs, probs):
+    """The directions the agent may move when it chooses ``action``, with their probabilities,
+    written into ``dirs``/``probs`` (length ``MAX_OUTCOMES``); returns how many there are."""
+    dirs[0], probs[0] = action, 1.0
+    return 1
+
+
+@njit(cache=True)
+def needs_draw(world):
+    """Whether a step draws a uniform number. Deterministic moves draw nothing, so the random
+    streams of layouts and exploration stay what they are without the variant."""
+    return False
+
+
+@njit(cache=True)
+def direction_of(world, action, u):
+    """The direction a chosen ``action`` moves, given the step's uniform draw ``u`` in [0, 1)
+    (ignored without a draw): the inverse of ``move_outcomes``'s distribution."""
+    return action
 
 
 @njit(cache=True)

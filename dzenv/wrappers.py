@@ -14,9 +14,10 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
+from dzenv.config import NO_STEP_LIMIT
 from dzenv.features import FEATURE_NAMES, FEATURES, symbolic_features
 from dzenv.keys import key_space_size, pack_key
-from dzenv.params import Int, OneOf
+from dzenv.plumbing.params import Int, OneOf
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
 
 
@@ -206,7 +207,8 @@ def egocentric_states(states, radius: int, max_battery: int, max_steps: int | No
     if len(states):
         egocentric_encode_batch(states.grids, states.rows, states.cols,
                                 states.known_batteries(max_battery), states.known_steps(),
-                                radius, max_battery, 0 if max_steps is None else max_steps,
+                                radius, max_battery,
+                                NO_STEP_LIMIT if max_steps is None else max_steps,
                                 bool(time_scalar), int(time_levels), out)
     return out
 
@@ -271,6 +273,6 @@ class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
         egocentric_encode(out, obs["grid"], int(obs["agent"][0]), int(obs["agent"][1]),
                           int(obs["battery"][0]), int(self.env.unwrapped.steps_taken),
                           self.radius, cfg.max_battery,
-                          0 if cfg.max_steps is None else cfg.max_steps,
+                          cfg.step_limit,
                           self.time_scalar, self.time_levels)
         return out

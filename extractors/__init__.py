@@ -1,10 +1,10 @@
 """Rule extractors behind one plugin interface (entry-point group ``dzrules.extractors``)."""
 
+from dzenv.plumbing.plugins import PluginLoadError  # one error for every failing plugin
 from extractors.base import (
     ENTRY_POINT_GROUP,
     Experience,
     Extractor,
-    PluginLoadError,
     Transitions,
     UnknownExtractorError,
     available_extractors,

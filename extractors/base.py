@@ -5,7 +5,7 @@ An extractor follows scikit-learn's conventions::
     @declared
     class MyExtractor(Extractor):
         name = "mine"
-        constraints = {"depth": Int(1)}   # what each parameter may hold (dzenv.params)
+        constraints = {"depth": Int(1)}   # what each parameter may hold (dzenv.plumbing.params)
         depth: int = 3                    # every parameter a keyword field with its default
         def fit(self, experience):        # -> self, sets rules_ (a RuleSet)
             ...
@@ -21,24 +21,20 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from importlib import metadata
 from typing import Any, ClassVar
 
 import numpy as np
 
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
-from dzenv.params import Declared, declared
+from dzenv.plumbing.params import Declared, declared
+from dzenv.plumbing.plugins import UnknownPluginError, load_plugin, plugin_names
 from extractors.ruleset import state_keys
 
 ENTRY_POINT_GROUP = "dzrules.extractors"
 
 
-class UnknownExtractorError(ValueError):
-    pass
-
-
-class PluginLoadError(RuntimeError):
+class UnknownExtractorError(UnknownPluginError):
     pass
 
 
@@ -91,7 +87,7 @@ class Experience:
 @declared
 class Extractor(Declared):
     """Base of every extractor: parameters declared as keyword-only fields with a
-    ``constraints`` table (``dzenv.params``); ``fit(experience)`` returns ``self`` with
+    ``constraints`` table (``dzenv.plumbing.params``); ``fit(experience)`` returns ``self`` with
     ``rules_`` (a ``RuleSet``) set."""
 
     name: ClassVar[str]
@@ -109,31 +105,12 @@ def importance(action_values: np.ndarray) -> np.ndarray:
     return q.max(axis=1) - q.min(axis=1) if len(q) else np.empty(0)
 
 
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
-
-
 def available_extractors() -> list[str]:
-    return sorted(_entry_points())
+    return plugin_names(ENTRY_POINT_GROUP)
 
 
 def extractor_class(name: str) -> type[Extractor]:
-    eps = _entry_points()
-    if name not in eps:
-        raise UnknownExtractorError(
-            f"unknown extractor {name!r}; allowed: {', '.join(sorted(eps)) or 'none installed'}"
-        )
-    try:
-        cls = eps[name].load()
-    except Exception as exc:  # a plugin may fail in any way; name it and say why
-        raise PluginLoadError(
-            f"extractor plugin {name!r} ({eps[name].value}) failed to load: "
-            f"{type(exc).__name__}: {exc}"
-        ) from exc
-    if not (isinstance(cls, type) and issubclass(cls, Extractor)):
-        raise PluginLoadError(f"extractor plugin {name!r} ({eps[name].value}) is not an "
-                              "extractors.Extractor subclass")
-    return cls
+    return load_plugin(ENTRY_POINT_GROUP, name, "extractor", Extractor, UnknownExtractorError)
 
 
 def make_extractor(name: str, **params) -> Extractor:

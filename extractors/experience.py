@@ -17,7 +17,7 @@ import dzenv
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.evaluate import EVAL_SEED_BASE
-from dzenv.params import check_int
+from dzenv.plumbing.params import Declared, Int, Real, declared
 from dzenv.rollout import Policy, Rollout, episode_cap, rollout  # noqa: F401  (re-exported)
 from extractors.base import Experience, Transitions
 from extractors.ruleset import state_keys
@@ -58,11 +58,27 @@ def _greedy(agent: Teacher, states: StateBatch, q_values: np.ndarray) -> np.ndar
     return np.asarray(agent.predict(states), dtype=np.int64)
 
 
-def collect_experience(agent: Teacher, env_config: EnvConfig, *, n_episodes: int = 200,
-                       seed: int = 0, epsilon: float = 0.1,
-                       max_states: int | None = None,
-                       max_episode_steps: int | None = None) -> Experience:
+@declared
+class ExperienceSettings(Declared):
+    """The declared parameters of ``collect_experience`` (the harness's ``experience`` preset
+    section), checked as an agent's or extractor's are."""
+
+    constraints = {"n_episodes": Int(1), "epsilon": Real(0.0, 1.0),
+                   "max_states": Int(1, none_ok=True), "max_episode_steps": Int(1, none_ok=True)}
+
+    n_episodes: int = 200
+    epsilon: float = 0.1
+    max_states: int | None = None
+    max_episode_steps: int | None = None
+
+
+def collect_experience(agent: Teacher, env_config: EnvConfig, *, seed: int = 0,
+                       **settings) -> Experience:
     """Roll ``agent`` out epsilon-greedily on training layouts and package what it knows.
+
+    ``settings`` are ``ExperienceSettings``' parameters: ``n_episodes`` (200), ``epsilon``
+    (0.1), ``max_states`` (None) and ``max_episode_steps`` (None); a bad value is a ValueError
+    before anything rolls out.
 
     ``states``: the agent's ``visited_states()`` when it has them (a Q-table's keys, in table
     order, so ``q_values`` line up with ``table_q_values()``), followed by any rolled-out states
@@ -72,7 +88,9 @@ def collect_experience(agent: Teacher, env_config: EnvConfig, *, n_episodes: int
     ``max_episode_steps`` caps each rollout episode (default: the config's ``max_steps``,
     ``dzenv.rollout.ROLLOUT_CAP`` without one).
     """
-    check_int("max_states", max_states, 1, none_ok=True)
+    s = ExperienceSettings(**settings)
+    n_episodes, epsilon, max_states = s.n_episodes, s.epsilon, s.max_states
+    max_episode_steps = s.max_episode_steps
     rng = np.random.default_rng([int(seed), 0x5EED])
     ro = rollout(lambda: dzenv.make(env_config), training_seeds(seed, n_episodes), agent.predict,
                  epsilon=epsilon, rng=rng,

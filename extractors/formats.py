@@ -20,15 +20,13 @@ obstacle) therefore comes back as a different key. Everything else round-trips e
 from __future__ import annotations
 
 import json
-import os
-import uuid
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from dzenv.keys import key_space_size, pack_key, unpack_keys
+from dzenv.plumbing.files import atomic_write
 from dzenv.world import ACTION_NAMES, CELL_SYMBOLS
 from extractors.ruleset import Predicate, Rule, RuleSet
 
@@ -45,30 +43,6 @@ class RuleFormatError(ValueError):
     def __init__(self, message: str, line: int | None = None):
         self.line = line
         super().__init__(f"line {line}: {message}" if line is not None else message)
-
-
-# --- atomic writes --------------------------------------------------------------------------
-@contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """The one way this project writes a file: the block writes a temporary sibling (unique
-    per process and call, so concurrent writers never share one), which replaces ``path`` when
-    the block succeeds and is removed when it fails. Readers never see half a file, and a
-    failure leaves the old file in place."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def atomic_write(path: str | Path, chunks: Iterable[str]) -> Path:
-    """Text chunks to ``path`` through ``atomic_path``."""
-    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-        for chunk in chunks:
-            fh.write(chunk)
-    return Path(path)
 
 
 # --- thesis text: writing -------------------------------------------------------------------
@@ -341,11 +315,11 @@ def from_json(text: str) -> RuleSet:
         raise RuleFormatError(f"damaged rule document: {type(exc).__name__}: {exc}") from None
 
 
-def write_json(ruleset: RuleSet, path: str | Path) -> Path:
+def write_rules_json(ruleset: RuleSet, path: str | Path) -> Path:
     return atomic_write(path, [to_json(ruleset)])
 
 
-def read_json(path: str | Path) -> RuleSet:
+def read_rules_json(path: str | Path) -> RuleSet:
     return from_json(Path(path).read_text(encoding="utf-8"))
 
 

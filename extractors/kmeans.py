@@ -23,7 +23,7 @@ from sklearn.cluster import KMeans, MiniBatchKMeans
 from sklearn.exceptions import ConvergenceWarning
 
 from dzenv.features import FEATURES
-from dzenv.params import Int, OneOf, Real, check_int, declared
+from dzenv.plumbing.params import Int, OneOf, Real, check_int, declared
 from extractors.base import Experience, Extractor
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 

@@ -14,8 +14,9 @@ from pathlib import Path
 
 from dzenv.features import FEATURES
 from dzenv.keys import unpack_key
+from dzenv.plumbing.files import atomic_path
 from dzenv.world import ACTION_NAMES, CELL_SYMBOLS
-from extractors.formats import atomic_path, example_keys
+from extractors.formats import example_keys
 from extractors.ruleset import RuleSet
 
 # Cell values (dzenv.features.CELL_LABELS) and their colours.

@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from dzenv.features import FEATURES, feature_codes
-from dzenv.params import Int, OneOf, Real, declared
+from dzenv.plumbing.params import Int, OneOf, Real, declared
 from extractors.base import Experience, Extractor
 from extractors.rer_core import (
     N_VALUES,

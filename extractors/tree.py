@@ -21,7 +21,7 @@ from sklearn.tree import DecisionTreeClassifier
 from dzenv.batch import StateBatch
 from dzenv.features import FEATURE_SIZES as _SIZES
 from dzenv.features import FEATURES, decode_codes, feature_codes
-from dzenv.params import Int, OneOf, Real, declared
+from dzenv.plumbing.params import Int, OneOf, Real, declared
 from extractors.base import Experience, Extractor, importance
 from extractors.experience import rollout, training_seeds
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
@@ -45,7 +45,7 @@ def valid_actions(states: StateBatch, q: np.ndarray, env_config) -> np.ndarray:
     keys = states.keys(1)
     cats = classify_pairs(np.repeat(keys, 4), np.tile(np.arange(4), len(keys)),
                           env_config.n_rows, env_config.n_cols, env_config.max_battery,
-                          env_config.thesis).reshape(-1, 4)
+                          env_config.thesis, env_config=env_config).reshape(-1, 4)
     ok = cats == VALID
     best = np.argmax(np.where(ok, q, -np.inf), axis=1)
     return np.where(ok.any(axis=1), best, np.argmax(q, axis=1)).astype(np.int64)

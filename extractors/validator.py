@@ -8,14 +8,14 @@
 - the rules as a policy, next to the agent;
 - size and cost.
 
-``RuleValidator.score`` returns all of it as one flat record. See docs/rules.md.
+``RuleValidator.score`` returns all of it as one flat record. See docs/rules.md. The thesis's
+chart of the triple is ``benchmarks.plots.plot_validity``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from pathlib import Path
+from dataclasses import field
 
 import numpy as np
 from numba import njit
@@ -23,14 +23,16 @@ from numba import njit
 import dzenv
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.episode import make_world
 from dzenv.evaluate import eval_seed, evaluate_agent, evaluate_policy
 from dzenv.features import FEATURE_NAMES
 from dzenv.keys import unpack_key
+from dzenv.plumbing.params import Declared, Int, OneOf, Real, declared
 from dzenv.rollout import episode_cap
-from dzenv.world import DEFAULT_REWARDS, step_world
+from dzenv.world import DEFAULT_REWARDS, MAX_OUTCOMES, move_outcomes, step_world
 from extractors.base import importance
 from extractors.experience import rollout
-from extractors.formats import atomic_path, text_lines
+from extractors.formats import text_lines
 from extractors.ruleset import NO_RULE, RuleSet, state_keys
 
 VALID, OBSTACLE, STATIC = 0, 1, 2
@@ -70,35 +72,43 @@ EXPLORE_EPSILON = 0.05
 
 
 @njit(cache=True)
-def _classify(keys, actions, n_rows, n_cols, max_battery, thesis, state_first):
-    out = np.empty(keys.size, dtype=np.int8)
-    for i in range(keys.size):
-        grid, row, col, _ = unpack_key(keys[i], n_rows, n_cols, 1)
-        before = grid.copy()
-        r, c, _b, _rew, hit, rescued = step_world(grid, row, col, max_battery, actions[i],
-                                                  max_battery, thesis, DEFAULT_REWARDS)
-        changed = r != row or c != col
+def _classify_move(grid, row, col, direction, max_battery, thesis, state_first):
+    """The class of one move in ``direction`` from (row, col) on ``grid`` (changed in place)."""
+    before = grid.copy()
+    r, c, _b, _rew, hit, rescued = step_world(grid, row, col, max_battery, direction,
+                                              max_battery, thesis, DEFAULT_REWARDS)
+    changed = r != row or c != col
+    if not changed:
+        for j in range(grid.shape[0]):
+            for k in range(grid.shape[1]):
+                if grid[j, k] != before[j, k]:
+                    changed = True
+    if state_first:
+        # The thesis's listing: state change first, then rescue, then obstacle.
         if not changed:
-            for j in range(n_rows):
-                for k in range(n_cols):
-                    if grid[j, k] != before[j, k]:
-                        changed = True
-        if state_first:
-            # The thesis's listing: state change first, then rescue, then obstacle.
-            if not changed:
-                out[i] = STATIC
-            elif rescued or not hit:
-                out[i] = VALID
-            else:
-                out[i] = OBSTACLE
-        elif rescued:
-            out[i] = VALID
-        elif hit:
-            out[i] = OBSTACLE
-        elif not changed:
-            out[i] = STATIC
-        else:
-            out[i] = VALID
+            return STATIC
+        return VALID if rescued or not hit else OBSTACLE
+    if rescued:
+        return VALID
+    if hit:
+        return OBSTACLE
+    return STATIC if not changed else VALID
+
+
+@njit(cache=True)
+def _classify(world, keys, actions, n_rows, n_cols, state_first):
+    """``float64[N, 3]``: per pair, the probability of each class (``VALID``, ``OBSTACLE``,
+    ``STATIC``) over the outcomes of its action in the transition model
+    (``dzenv.world.move_outcomes``); one class with probability 1 where moves are
+    deterministic."""
+    out = np.zeros((keys.size, 3))
+    dirs, probs = np.zeros(MAX_OUTCOMES, np.int64), np.zeros(MAX_OUTCOMES)
+    for i in range(keys.size):
+        n = move_outcomes(world, actions[i], dirs, probs)
+        for o in range(n):
+            grid, row, col, _ = unpack_key(keys[i], n_rows, n_cols, 1)
+            out[i, _classify_move(grid, row, col, dirs[o], world.max_battery, world.thesis,
+                                  state_first)] += probs[o]
     return out
 
 
@@ -131,35 +141,52 @@ def validity_pairs(ruleset: RuleSet, states: StateBatch | None = None):
     return np.concatenate(keys), np.concatenate(actions), np.concatenate(owners)
 
 
-def classify_pairs(keys, actions, n_rows: int, n_cols: int, max_battery: int, thesis: bool,
-                   order: str = "obstacle-first") -> np.ndarray:
-    """``VALID``/``OBSTACLE``/``STATIC`` per pair, compiled: millions of pairs in seconds."""
+def class_weights(keys, actions, n_rows: int, n_cols: int, env_config: EnvConfig,
+                  order: str = "obstacle-first") -> np.ndarray:
+    """``float64[N, 3]``: each pair's probability of being ``VALID``/``OBSTACLE``/``STATIC``
+    under ``env_config``'s rules and transition model, compiled: millions of pairs in
+    seconds. Where a move has several outcomes (slip), a pair counts by their probabilities:
+    validity is then the expected share of valid moves."""
     if order not in ORDERS:
         raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {order!r}")
-    return _classify(np.asarray(keys, dtype=np.int64), np.asarray(actions, dtype=np.int64),
-                     n_rows, n_cols, max_battery, bool(thesis), order == "thesis")
+    return _classify(make_world(env_config), np.asarray(keys, dtype=np.int64),
+                     np.asarray(actions, dtype=np.int64), n_rows, n_cols, order == "thesis")
+
+
+def classify_pairs(keys, actions, n_rows: int, n_cols: int, max_battery: int, thesis: bool,
+                   order: str = "obstacle-first", env_config: EnvConfig | None = None
+                   ) -> np.ndarray:
+    """``VALID``/``OBSTACLE``/``STATIC`` per pair: its most likely class (its one class where
+    moves are deterministic). ``env_config`` gives the transition model (deterministic moves
+    under ``thesis``'s rules without it)."""
+    cfg = env_config or EnvConfig(rules="thesis" if thesis else "v1", max_battery=max_battery)
+    weights = class_weights(keys, actions, n_rows, n_cols, cfg, order)
+    return np.argmax(weights, axis=1).astype(np.int8) if len(weights) else \
+        np.empty(0, np.int8)
 
 
 def validity_of(ruleset: RuleSet, *, rules: str = "v1", max_battery: int = 20,
                 states: StateBatch | None = None, order: str = "obstacle-first",
-                reachable: bool = True) -> dict:
+                reachable: bool = True, env_config: EnvConfig | None = None) -> dict:
     """The thesis's triple for a rule set under rule set ``rules`` ("v1" or "thesis"), with
     validity where a survivor is reachable (``reachable=False`` skips it: the valid pairs are
-    the same in both check orders, so a caller scoring both needs it once)."""
+    the same in both check orders, so a caller scoring both needs it once). ``env_config``,
+    when given, supplies the rules, battery and transition model instead."""
     if rules not in ("v1", "thesis"):
         raise ValueError(f"rules must be one of v1, thesis; got {rules!r}")
+    cfg = env_config or EnvConfig(rules=rules, max_battery=max_battery)
+    max_battery = cfg.max_battery
     keys, actions, _ = validity_pairs(ruleset, states)
-    cats = classify_pairs(keys, actions, ruleset.n_rows, ruleset.n_cols, max_battery,
-                          rules == "thesis", order)
-    counts = np.bincount(cats, minlength=3)
-    n = int(counts.sum())
+    weights = class_weights(keys, actions, ruleset.n_rows, ruleset.n_cols, cfg, order)
+    counts = weights.sum(axis=0) if len(weights) else np.zeros(3)
+    n = len(weights)
     pct = (lambda k: 100.0 * counts[k] / n) if n else (lambda k: math.nan)
     out = {"valid_pct": float(pct(VALID)), "obstacle_pct": float(pct(OBSTACLE)),
            "static_pct": float(pct(STATIC)), "n_pairs": n}
     if reachable:
         reach = _survivor_reachable(keys, ruleset.n_rows, ruleset.n_cols, max_battery)
         n_reach = int(reach.sum())
-        out["valid_pct_reachable"] = 100.0 * float((cats[reach] == VALID).mean()) if n_reach \
+        out["valid_pct_reachable"] = 100.0 * float(weights[reach, VALID].mean()) if n_reach \
             else math.nan
         out["reachable_pairs_pct"] = 100.0 * n_reach / n if n else math.nan
     return out
@@ -182,8 +209,8 @@ def validity(ruleset: RuleSet, env_config: EnvConfig, states: StateBatch | None 
     if (ruleset.n_rows, ruleset.n_cols) != (env_config.n_rows, env_config.n_cols):
         raise ValueError(f"rules are for {ruleset.n_rows}x{ruleset.n_cols} grids, the "
                          f"environment is {env_config.n_rows}x{env_config.n_cols}")
-    return validity_of(ruleset, rules=env_config.rules, max_battery=env_config.max_battery,
-                       states=states, order=order, reachable=reachable)
+    return validity_of(ruleset, rules=env_config.rules, states=states, order=order,
+                       reachable=reachable, env_config=env_config)
 
 
 def largest_rule(ruleset: RuleSet, states: StateBatch | None = None) -> dict:
@@ -240,35 +267,44 @@ def heldout_states(agent, env_config: EnvConfig, n_episodes: int = 50, seed: int
     return ro.states
 
 
-class RuleValidator:
+@declared
+class RuleValidator(Declared):
     """Scores a rule set against the agent it explains; ``score`` gives one flat record.
 
-    ``fallback``: what the rule policy does where no rule fires: "random" (default: a uniform
-    random action, so the record measures the rules themselves; coverage and
-    ``rules_fallback_pct`` say how often that happened) or "agent" (the agent's own action:
-    the rules as a patch on the agent). ``order`` is the check order of the headline
-    ``valid_pct, obstacle_pct, static_pct``; both orders are recorded besides. Episodes stop
-    after ``max_episode_steps`` (default: the config's ``max_steps``,
+    ``env_config`` and ``seed`` (which held-out layouts) are its context, positional; the rest
+    are declared parameters. ``fallback``: what the rule policy does where no rule fires:
+    "random" (default: a uniform random action, so the record measures the rules themselves;
+    coverage and ``rules_fallback_pct`` say how often that happened) or "agent" (the agent's
+    own action: the rules as a patch on the agent). ``order`` is the check order of the
+    headline ``valid_pct, obstacle_pct, static_pct``; both orders are recorded besides.
+    Episodes stop after ``max_episode_steps`` (default: the config's ``max_steps``,
     ``dzenv.rollout.ROLLOUT_CAP`` without one).
     """
 
-    def __init__(self, env_config: EnvConfig, n_heldout_episodes: int = 50,
-                 n_policy_episodes: int = 200, seed: int = 0, fallback: str = "random",
-                 heldout_epsilon: float = 0.1, order: str = "obstacle-first",
-                 max_episode_steps: int | None = None):
-        if fallback not in FALLBACKS:
-            raise ValueError(f"fallback must be one of {', '.join(FALLBACKS)}; got {fallback!r}")
-        if order not in ORDERS:
-            raise ValueError(f"order must be one of {', '.join(ORDERS)}; got {order!r}")
-        self.env_config = env_config
-        self.n_heldout_episodes = int(n_heldout_episodes)
-        self.n_policy_episodes = int(n_policy_episodes)
-        self.seed = int(seed)
-        self.fallback = fallback
-        self.heldout_epsilon = float(heldout_epsilon)
-        self.order = order
-        self.max_episode_steps = episode_cap(env_config, max_episode_steps)
+    constraints = {"n_heldout_episodes": Int(1), "n_policy_episodes": Int(1),
+                   "fallback": OneOf(*FALLBACKS), "heldout_epsilon": Real(0.0, 1.0),
+                   "order": OneOf(*ORDERS), "max_episode_steps": Int(1, none_ok=True)}
+
+    env_config: EnvConfig = field(kw_only=False)
+    seed: int = field(default=0, kw_only=False)
+    n_heldout_episodes: int = 50
+    n_policy_episodes: int = 200
+    fallback: str = "random"
+    heldout_epsilon: float = 0.1
+    order: str = "obstacle-first"
+    max_episode_steps: int | None = None
+
+    def _validate(self) -> None:
+        self.seed = int(self.seed)
+        super()._validate()
+        # The cached held-out states and evaluations depend on every parameter: a change
+        # (``set_params``) starts afresh.
         self._cache: dict[int, tuple] = {}
+
+    @property
+    def step_cap(self) -> int:
+        """Where episodes stop: ``dzenv.rollout.episode_cap`` of ``max_episode_steps``."""
+        return episode_cap(self.env_config, self.max_episode_steps)
 
     def _agent_data(self, agent, need_eval: bool):
         """Held-out states, the agent's actions and importance weights there, and its own
@@ -276,13 +312,13 @@ class RuleValidator:
         hit = self._cache.get(id(agent))
         if hit is None or hit[0] is not agent:
             states = heldout_states(agent, self.env_config, self.n_heldout_episodes, self.seed,
-                                    self.heldout_epsilon, self.max_episode_steps)
+                                    self.heldout_epsilon, self.step_cap)
             weights = importance(agent.action_values(states)) if len(states) else np.empty(0)
             hit = (agent, states, np.asarray(agent.predict(states), dtype=np.int64), weights,
                    None)
         if need_eval and hit[4] is None:
             ev = evaluate_agent(agent, self.env_config, self.n_policy_episodes, self.seed,
-                                self.max_episode_steps)
+                                self.step_cap)
             ev["explore_rescue_rate"] = self._explore_rescue(agent)
             hit = hit[:4] + (ev,)
         self._cache[id(agent)] = hit
@@ -297,7 +333,7 @@ class RuleValidator:
         rng = np.random.default_rng([self.seed, 0x5A3])
         res = evaluate_policy(lambda states: sample(states, rng), self.env_config,
                               n_episodes=self.n_policy_episodes, seed=self.seed,
-                              max_episode_steps=self.max_episode_steps)
+                              max_episode_steps=self.step_cap)
         return float(res["rescue_rate"])
 
     def agent_evaluation(self, agent) -> dict:
@@ -326,7 +362,7 @@ class RuleValidator:
         fallback = agent.predict if self.fallback == "agent" else None
         res = evaluate_policy(policy, self.env_config,
                               n_episodes=n_episodes or self.n_policy_episodes, seed=self.seed,
-                              fallback=fallback, max_episode_steps=self.max_episode_steps)
+                              fallback=fallback, max_episode_steps=self.step_cap)
         res = dict(res)
         res["fallback_pct"] = 100.0 * counts[0] / counts[1] if counts[1] else math.nan
         res["default_pct"] = 100.0 * counts[2] / counts[1] if counts[1] else math.nan
@@ -340,7 +376,7 @@ class RuleValidator:
         body = RuleSet(ruleset.body, ruleset.n_rows, ruleset.n_cols, ruleset.max_battery)
         return evaluate_policy(body.predict, self.env_config,
                                n_episodes=n_episodes or self.n_policy_episodes, seed=self.seed,
-                               max_episode_steps=self.max_episode_steps)
+                               max_episode_steps=self.step_cap)
 
     def score(self, ruleset: RuleSet, agent, experience=None,
               extraction_seconds: float | None = None, *, policy: bool = True) -> dict:
@@ -387,57 +423,3 @@ class RuleValidator:
                    extraction_seconds=nan if extraction_seconds is None
                    else float(extraction_seconds))
         return {k: (rec[k] if isinstance(rec[k], int) else float(rec[k])) for k in RECORD_KEYS}
-
-
-# --- the thesis's chart ---------------------------------------------------------------------
-def _as_triples(records_or_triple) -> list[tuple[float, float, float]]:
-    def one(r):
-        if isinstance(r, dict):
-            return (float(r["valid_pct"]), float(r["obstacle_pct"]), float(r["static_pct"]))
-        v = tuple(float(x) for x in r)
-        if len(v) != 3:
-            raise ValueError("a validity triple is (valid_pct, obstacle_pct, static_pct)")
-        return v
-
-    r = records_or_triple
-    if isinstance(r, dict) or (isinstance(r, Sequence) and len(r) == 3
-                               and all(isinstance(x, (int, float)) for x in r)):
-        return [one(r)]
-    return [one(x) for x in r]
-
-
-def plot_validity(records_or_triple, path: str | Path, labels: Sequence[str] | None = None,
-                  title: str = "Validation Results") -> Path:
-    """The thesis's Figure 6.3: a green "Valid" bar and an "Invalid" bar stacking obstacle hits
-    (red) under no movement (grey); one such pair per record. Written atomically."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    triples = _as_triples(records_or_triple)
-    labels = list(labels) if labels is not None else (
-        [""] if len(triples) == 1 else [str(i) for i in range(len(triples))])
-    if len(labels) != len(triples):
-        raise ValueError(f"{len(labels)} labels for {len(triples)} records")
-    fig = Figure(figsize=(max(4.0, 1.6 * len(triples) + 2), 4))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    x = np.arange(len(triples)) * 2.5
-    valid = [t[0] for t in triples]
-    obst = [t[1] for t in triples]
-    static = [t[2] for t in triples]
-    ax.bar(x, valid, color="green", label="Valid")
-    ax.bar(x + 1, obst, color="red", label="Obstacle Hit")
-    ax.bar(x + 1, static, bottom=obst, color="gray", label="No Movement")
-    ticks = np.concatenate([x, x + 1])
-    names = [f"Valid\n{lab}".strip() for lab in labels] + \
-            [f"Invalid\n{lab}".strip() for lab in labels]
-    ax.set_xticks(ticks, names)
-    ax.set_ylabel("Percentage")
-    ax.set_ylim(0, 100)
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
-    return path

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from dzenv.params import Real, declared
+from dzenv.plumbing.params import Real, declared
 from extractors.base import Extractor
 from extractors.ruleset import Rule, RuleSet
 

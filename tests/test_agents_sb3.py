@@ -5,11 +5,11 @@ import pytest
 
 from agents import load_agent, make_agent
 from agents.base import CURVE_COLUMNS
+from agents.sb3_vec import DisasterZoneVecEnv
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
 from dzenv.evaluate import evaluate_policy
-from dzenv.vector import DisasterZoneVecEnv
 from dzenv.wrappers import egocentric_states
 
 CFG = EnvConfig(size=3, n_obstacles=1, n_survivors=2, n_chargers=1, max_battery=10,

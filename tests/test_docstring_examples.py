@@ -13,7 +13,7 @@ DOCUMENTED = {
     dzenv.env: ("DisasterZoneEnv",),
     dzenv.wrappers: ("FlatObservation", "SymbolicObservation", "StateKeyObservation",
                      "EgocentricObservation"),
-    dzenv.vector: ("DisasterZoneVecEnv",),
+    dzenv.vector: ("DisasterZoneVectorEnv",),
 }
 
 

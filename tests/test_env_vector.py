@@ -7,10 +7,10 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import dzenv
+from agents.sb3_vec import DisasterZoneVecEnv
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.env import DisasterZoneEnv
-from dzenv.vector import DisasterZoneVecEnv
 from dzenv.wrappers import EgocentricObservation, egocentric_size, egocentric_states
 
 TINY = EnvConfig(size=3, n_obstacles=1, n_survivors=2, n_chargers=1, max_battery=6,

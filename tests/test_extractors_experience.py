@@ -8,7 +8,12 @@ from agents.base import Agent
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.evaluate import EVAL_SEED_BASE
-from extractors.experience import collect_experience, rollout, training_seeds
+from extractors.experience import (
+    ExperienceSettings,
+    collect_experience,
+    rollout,
+    training_seeds,
+)
 from extractors.ruleset import state_keys
 
 CFG = EnvConfig()
@@ -45,6 +50,19 @@ def test_max_states_caps_and_keeps_transitions_valid():
     assert len(tr.action) > 0 and tr.state.max() < 50 and tr.next_state.max() < 50
     with pytest.raises(ValueError, match="max_states"):
         collect_experience(agent, CFG, n_episodes=1, max_states=0)
+
+
+def test_settings_are_declared_and_checked_before_any_rollout():
+    assert ExperienceSettings.param_defaults() == {
+        "n_episodes": 200, "epsilon": 0.1, "max_states": None, "max_episode_steps": None}
+    agent = make_agent("random", CFG, seed=0)
+    for bad, words in (({"n_episodes": 0}, "n_episodes must be an integer >= 1"),
+                       ({"epsilon": 1.5}, r"epsilon must be a number in \[0.0, 1.0\]"),
+                       ({"max_episode_steps": 0}, "max_episode_steps must be an integer >= 1")):
+        with pytest.raises(ValueError, match=words):
+            collect_experience(agent, CFG, **bad)
+    with pytest.raises(TypeError, match="n_episode"):  # a misspelt setting is never ignored
+        collect_experience(agent, CFG, n_episode=3)
 
 
 class TableAgent(Agent):

@@ -1,4 +1,4 @@
-"""Declared parameters (dzenv.params): one mechanism for every agent and extractor."""
+"""Declared parameters (dzenv.plumbing.params): one mechanism for every agent and extractor."""
 
 import json
 
@@ -7,7 +7,7 @@ import pytest
 from agents import available_agents, make_agent
 from agents.base import agent_class
 from dzenv.config import EnvConfig
-from dzenv.params import (
+from dzenv.plumbing.params import (
     Declared,
     Int,
     NotFittedError,

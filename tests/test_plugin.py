@@ -21,7 +21,7 @@ from extractors.validator import RECORD_KEYS, RuleValidator
 PLUGIN = '''
 import numpy as np
 
-from dzenv.params import Int, Real, declared
+from dzenv.plumbing.params import Int, Real, declared
 from extractors import Extractor, Rule, RuleSet
 
 
@@ -113,7 +113,8 @@ def test_failing_plugin_is_named(installed):
     with pytest.raises(PluginLoadError, match=r"'broken' \(dzplugin_broken:Extractor\) failed "
                                               r"to load: ImportError: needs libfoo"):
         extractor_class("broken")
-    with pytest.raises(PluginLoadError, match="'notone'.*not an extractors.Extractor"):
+    with pytest.raises(PluginLoadError,
+                       match="'notone'.*not a subclass of extractors.base.Extractor"):
         extractor_class("notone")
     with pytest.raises(UnknownExtractorError,
                        match="unknown extractor 'nope'; allowed: .*demo_majority"):

@@ -1,5 +1,6 @@
 """RER's rule-learning core on hand-made streams whose outcomes are known step by step."""
 
+import hashlib
 import math
 
 import numpy as np
@@ -9,9 +10,12 @@ from extractors.rer_core import (
     ACTIVE,
     FREE,
     HIDDEN,
+    M_FIRST,
+    M_HINT,
     N_FEATURES,
     RERParams,
     RuleStore,
+    _rebuild_index,
     encode,
     information_gain,
     td_positive,
@@ -275,3 +279,124 @@ def test_bad_parameters():
         RERParams(decay=0.0)
     with pytest.raises(ValueError, match="masks"):
         RuleStore().add_rule(0, np.zeros(N_FEATURES, dtype=np.int64))
+
+
+def structured_stream(seed, n):
+    """Steps whose outcome depends on the action and one feature (survivor's direction),
+    the other features drifting over few values: rules are extracted, generalise, shrink,
+    merge and are deleted, hidden predecessors come back, slots are freed and reused."""
+    rng = np.random.default_rng(seed)
+    codes = np.zeros((n, N_FEATURES), dtype=np.int64)
+    codes[:, 0] = rng.integers(0, 3, n)              # up
+    codes[:, 2] = rng.integers(0, 5, n)              # left
+    codes[:, 5] = rng.integers(2, 6, n)              # survivor: up, down, left, right
+    codes[:, 7] = rng.integers(0, 4, n)              # battery
+    actions = rng.integers(0, 4, n)
+    towards = actions == codes[:, 5] - 2
+    positive = rng.random(n) < np.where(towards, 0.8, 0.05)
+    ends = np.zeros(n, dtype=bool)
+    lengths = np.cumsum(rng.integers(20, 60, n // 20))
+    ends[lengths[lengths < n]] = True
+    ends[-1] = True
+    return codes, actions, positive, ends
+
+
+RULE_FIELDS = ("masks", "action", "status", "parent", "last", "pm", "nm", "vpm", "vnm")
+# Thresholds that exercise every path of refinement on structured_stream: generalisation with
+# hidden predecessors, shrinks, merges, both deletion rules and both extraction tests, density
+# deletion, renormalisation (decay 0.5 passes 1e100 within the stream).
+STREAM_PARAMS = [
+    RERParams(),
+    RERParams(t_gen=1.0, t_shrink=0.5),
+    RERParams(t_gen=0.5, t_shrink=0.3, deletion="library", extract_if="unmatched"),
+    RERParams(t_gen=1.0, t_shrink=0.5, keep_parent=False, decay=0.5, density=0.05),
+]
+
+
+def same_store(a, b):
+    n = a.meta[0]
+    return (all(np.array_equal(getattr(a, f)[:n], getattr(b, f)[:n]) for f in RULE_FIELDS)
+            and np.array_equal(a.meta[:4], b.meta[:4])      # used, active, hidden, now
+            and np.array_equal(a.all_stats, b.all_stats)
+            and np.array_equal(a.scale, b.scale))
+
+
+def index_is_rebuilt_index(store):
+    """The index kept up to date step by step equals one built afresh from the rules."""
+    s = store.kernel_arrays
+    fresh = s._replace(**{f: getattr(s, f).copy() for f in INDEX_FIELDS}, meta=s.meta.copy())
+    _rebuild_index(fresh)
+    general = np.zeros(s.vbits.shape[1] * 64, dtype=bool)
+    general[: store.meta[0]] = [store.status[i] != FREE and
+                                any(bin(int(m)).count("1") > 1 for m in store.masks[i])
+                                for i in range(store.meta[0])]
+    bits = np.unpackbits(s.vbits.view(np.uint8), axis=1, bitorder="little")
+    fresh_bits = np.unpackbits(fresh.vbits.view(np.uint8), axis=1, bitorder="little")
+    same_bits = np.array_equal(bits[:, general], fresh_bits[:, general]) and all(
+        np.array_equal(getattr(s, f), getattr(fresh, f)) for f in ("gbits", "gact", "gsum", "occ"))
+
+    def chained(t):
+        return sorted(i for b in range(t.head.size) for i in _follow(t.nxt, t.head[b]))
+
+    non_free = np.flatnonzero(store.status != FREE).tolist()
+    lru = list(_follow(s.lru_next, store.meta[M_FIRST]))
+    no_free_below_hint = all(s.occ[w] == -1 for w in range(store.meta[M_HINT]))
+    return (same_bits and chained(s) == chained(fresh) == non_free and no_free_below_hint
+            and sorted(lru) == np.flatnonzero(store.status == ACTIVE).tolist()
+            and all(np.diff(store.last[lru]) >= 0))
+
+
+INDEX_FIELDS = ("vbits", "gbits", "gact", "gsum", "occ", "head", "nxt", "ckey", "lru_prev",
+                "lru_next")
+
+
+def _follow(nxt, k):
+    while k >= 0:
+        yield int(k)
+        k = nxt[k]
+
+
+@pytest.mark.parametrize("params", STREAM_PARAMS, ids=range(len(STREAM_PARAMS)))
+def test_the_index_finds_what_the_scan_finds(params):
+    stream = structured_stream(1, 30_000)
+    indexed = RuleStore(params, capacity=2)
+    scanned = RuleStore(params, capacity=2, reference=True)
+    indexed.replay(*stream)
+    scanned.replay(*stream)
+    assert same_store(indexed, scanned)
+    assert index_is_rebuilt_index(indexed)
+    assert indexed.n_rules > 50 and indexed.capacity >= 512
+
+
+def test_the_index_matches_as_the_scan_step_by_step():
+    params = STREAM_PARAMS[1]
+    codes, actions, positive, ends = structured_stream(2, 6_000)
+    indexed = RuleStore(params, capacity=2)
+    scanned = RuleStore(params, capacity=2, reference=True)
+    saw_hidden = False
+    for t in range(len(actions)):
+        for x in (codes[t], codes[t - 1]):
+            hit, best = indexed.match_actions(x)
+            hit_ref, best_ref = scanned.match_actions(x)
+            assert np.array_equal(hit, hit_ref) and np.array_equal(best, best_ref), t
+        assert indexed.observe(codes[t], actions[t], positive[t]) == \
+            scanned.observe(codes[t], actions[t], positive[t])
+        if ends[t]:
+            indexed.end_episode()
+            scanned.end_episode()
+        saw_hidden |= indexed.meta[2] > 0
+    assert same_store(indexed, scanned) and index_is_rebuilt_index(indexed) and saw_hidden
+    # Rules put in by hand, and duplicates of active conditions, are indexed too.
+    k = indexed.add_rule(1, encode(codes[0]))
+    scanned.add_rule(1, encode(codes[0]))
+    assert indexed.match_actions(codes[0])[0][1] and index_is_rebuilt_index(indexed)
+    assert same_store(indexed, scanned) and indexed.status[k] == ACTIVE
+
+
+def test_the_rules_learnt_are_those_of_the_scanning_store_before_the_index():
+    # Computed with the store of commit 6f5044c, which scanned every rule at every step.
+    store = RuleStore(STREAM_PARAMS[1], capacity=2)
+    store.replay(*structured_stream(0, 30_000))
+    assert store.meta[:3].tolist() == [1780, 454, 1271]     # slots used, active, hidden
+    rules = repr([(r.action, r.masks, r.pm, r.nm) for r in store.rules()])
+    assert hashlib.sha256(rules.encode()).hexdigest()[:16] == "8030afd50248d805"

@@ -11,14 +11,14 @@ from extractors.formats import (
     RuleFormatError,
     from_json,
     parse_thesis_text,
-    read_json,
+    read_rules_json,
     read_thesis_file,
     rule_text,
     text_lines,
     to_json,
     to_readable,
     to_thesis_text,
-    write_json,
+    write_rules_json,
     write_thesis_text,
 )
 from extractors.ruleset import Predicate, Rule, RuleSet
@@ -173,8 +173,8 @@ def test_json_round_trips_exactly(tmp_path):
     assert back.rules[1].predicates[0].values == ("empty", "charger")
     assert back.rules[2].states.dtype == np.int64
     assert back.meta == rs.meta and back.max_battery == 17
-    write_json(rs, tmp_path / "r.json")
-    assert same_rules(read_json(tmp_path / "r.json"), rs)
+    write_rules_json(rs, tmp_path / "r.json")
+    assert same_rules(read_rules_json(tmp_path / "r.json"), rs)
 
 
 def test_json_converts_numpy_values():
@@ -222,7 +222,7 @@ def test_readable_text():
 
 
 def test_atomic_path_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
-    from extractors.formats import atomic_path
+    from dzenv.plumbing.files import atomic_path
 
     target = tmp_path / "f.bin"
     target.write_bytes(b"old")

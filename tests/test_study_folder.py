@@ -29,11 +29,15 @@ BASE = ["--preset", "tiny", "--agent", "random", "qtable", "--extractor", "kmean
     ("extractors.kmeans.n_clusters=0", ["extractors.kmeans", "n_clusters", "0", ">= 1"]),
     ("extractors.tree.max_depth=abc", ["extractors.tree", "max_depth", "abc", "null"]),
     ("agents.qtable.faithful=maybe", ["agents.qtable", "faithful", "maybe", "auto"]),
-    ("experience.n_episodes=0", ["experience.n_episodes", "0", "at least 1"]),
+    ("experience.n_episodes=0", ["experience", "n_episodes", "0", ">= 1"]),
+    ("experience.epsilon=1.5", ["experience", "epsilon", "1.5", "[0.0, 1.0]"]),
+    ("experience.max_states=0", ["experience", "max_states", "0", "or null"]),
     ("agents.two-level.p_rules=3", ["agents.two-level", "p_rules", "3", "[0.0, 1.0]"]),
     ("agents.two-level.mode=True", ["agents.two-level", "mode", "True", "stochastic"]),
     ("agents.qtable.top_level=off", ["agents.qtable", "top_level", "allowed", "view"]),
-    ("validator.n_heldout_episodes=-1", ["validator.n_heldout_episodes", "-1", "at least 1"]),
+    ("validator.n_heldout_episodes=-1", ["validator", "n_heldout_episodes", "-1", ">= 1"]),
+    ("validator.heldout_epsilon=-0.5", ["validator", "heldout_epsilon", "-0.5", "[0.0, 1.0]"]),
+    ("validator.max_episode_steps=0", ["validator", "max_episode_steps", "0", "or null"]),
     ("validator.fallback=nobody", ["validator", "fallback", "nobody", "random"]),
     ("extractors.rer.mode=sometimes", ["extractors.rer", "mode", "sometimes", "offline"]),
     ("env.size=1000", ["env", "size", "1000", "32"]),
@@ -128,7 +132,7 @@ def test_damaged_file_is_named_and_redone(study, tmp_path, capsys, rel, how, wor
     folder = "/".join(rel.split("/")[:depth])
     assert folder in err or str(out / folder) in err, err
     assert "Traceback" not in err
-    from benchmarks.study import folder_problem
+    from benchmarks.folder import folder_problem
 
     assert folder_problem(out / folder) is None  # whole again, with a fresh manifest
     assert _snapshot(out) == before  # the same numbers (same seed)
@@ -151,8 +155,8 @@ def test_damaged_agent_is_retrained_even_when_its_cells_are_whole(study, tmp_pat
 def test_truncated_record_in_summary_gives_no_traceback(study, tmp_path):
     import shutil
 
+    from benchmarks.folder import cells_on_disk
     from benchmarks.report import load_summary
-    from benchmarks.study import cells_on_disk
 
     out = tmp_path / "copy"
     shutil.copytree(study, out, symlinks=True)
@@ -420,7 +424,7 @@ def test_plots_fit_and_keep_25_pairs_readable(tmp_path, monkeypatch):
     curve.mkdir(parents=True)
     pd.DataFrame({"episode": range(50), "return": np.arange(50.0)}).to_csv(
         curve / "curve.csv", index=False)
-    from benchmarks.study import Cell
+    from benchmarks.folder import Cell
 
     plots.learning_curves(tmp_path, [Cell("tiny", "qtable", "kmeans", 0)], tmp_path / "l.png")
     fig, layout = figures.pop()

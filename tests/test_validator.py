@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from agents.base import Agent
+from benchmarks.plots import plot_validity
 from benchmarks.validate import main as validate_main
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
@@ -28,7 +29,6 @@ from extractors.validator import (
     classify_pairs,
     fidelity_coverage,
     importance,
-    plot_validity,
     validity,
     validity_of,
     validity_pairs,
@@ -280,6 +280,27 @@ def test_validator_rejects_bad_options():
         RuleValidator(EnvConfig(), fallback="oracle")
     with pytest.raises(ValueError, match="order"):
         RuleValidator(EnvConfig(), order="sideways")
+
+
+def test_validator_declares_its_parameters():
+    cfg = EnvConfig(max_steps=40)
+    val = RuleValidator(cfg, 3, n_heldout_episodes=2)
+    assert val.seed == 3 and "seed" not in val.get_params()  # context, not a parameter
+    assert val.get_params() == {**RuleValidator.param_defaults(), "n_heldout_episodes": 2}
+    assert repr(val) == "RuleValidator(n_heldout_episodes=2)"
+    for bad, words in (({"n_policy_episodes": 0}, "n_policy_episodes must be an integer >= 1"),
+                       ({"heldout_epsilon": 2.0}, r"heldout_epsilon must be a number in \[0.0"),
+                       ({"max_episode_steps": 0}, "max_episode_steps must be an integer >= 1 or")):
+        with pytest.raises(ValueError, match=words):
+            RuleValidator(cfg, **bad)
+    assert val.step_cap == 40
+    agent = FeatureAgent(cfg)
+    few = len(val._agent_data(agent, need_eval=False)[0])
+    # New parameters: the cached held-out states go, and the new cap applies.
+    val.set_params(n_heldout_episodes=6, max_episode_steps=5)
+    assert val.step_cap == 5
+    more = val._agent_data(agent, need_eval=False)[0]
+    assert len(more) > 0 and len(more) <= 6 * 5 and len(more) != few
 
 
 def test_plot_validity_writes_pngs(tmp_path):

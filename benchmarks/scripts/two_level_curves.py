@@ -21,7 +21,7 @@ from agents import make_agent
 from benchmarks.config import HarnessError, get_preset
 from benchmarks.plots import curve_band, plt, smooth_curve
 from dzenv.config import EnvConfig
-from extractors.formats import atomic_path
+from dzenv.plumbing.files import atomic_path
 
 MODES = ("off", "stochastic", "weighted")
 

@@ -1,6 +1,8 @@
-"""Environment steps per second: ``dzenv.vector.DisasterZoneVecEnv`` beside SB3's
-``DummyVecEnv`` of the same worlds (``EgocentricObservation(DisasterZoneEnv)``), in one run,
-with uniform random actions drawn beforehand (so the policy costs nothing).
+"""Environment steps per second: the compiled vector env, as Gymnasium's ``VectorEnv``
+(``dzenv.vector.DisasterZoneVectorEnv``, both autoreset modes) and through SB3's ``VecEnv`` face
+(``agents.sb3_vec.DisasterZoneVecEnv``), beside SB3's ``DummyVecEnv`` of the same worlds
+(``EgocentricObservation(DisasterZoneEnv)``), in one run, with uniform random actions drawn
+beforehand (so the policy costs nothing).
 
     NUMBA_NUM_THREADS=1 python -m benchmarks.scripts.vec_speed --n-envs 64 --steps 2000000
 """
@@ -17,8 +19,11 @@ import numpy as np
 def _rate(venv, actions: np.ndarray) -> tuple[float, float]:
     """Steps per second of process CPU time (what one core gives, even on a shared machine)
     and of wall time."""
-    venv.seed(0)
-    venv.reset()
+    if hasattr(venv, "seed"):  # SB3
+        venv.seed(0)
+        venv.reset()
+    else:
+        venv.reset(seed=0)
     for a in actions[:10]:  # compile and warm caches outside the clock
         venv.step(a)
     cpu, wall = time.process_time(), time.perf_counter()
@@ -45,17 +50,22 @@ def main(argv=None) -> int:
     import torch
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from agents.sb3_vec import DisasterZoneVecEnv
     from dzenv.config import EnvConfig
     from dzenv.env import DisasterZoneEnv
-    from dzenv.vector import DisasterZoneVecEnv
+    from dzenv.vector import DisasterZoneVectorEnv
     from dzenv.wrappers import EgocentricObservation
 
     torch.set_num_threads(1)
     cfg = EnvConfig(rules=args.rules)
     rng = np.random.default_rng(0)
     n = args.n_envs
-    vec = _rate(DisasterZoneVecEnv(cfg, n, infos=args.infos),
-                rng.integers(0, 4, (args.steps // n, n)))
+    actions = rng.integers(0, 4, (args.steps // n, n))
+    rows = [(f"DisasterZoneVectorEnv (Gymnasium, {mode}, infos={args.infos})",
+             _rate(DisasterZoneVectorEnv(cfg, n, infos=args.infos, autoreset_mode=mode),
+                   actions)) for mode in ("next-step", "same-step")]
+    rows.append((f"DisasterZoneVecEnv (SB3 face, infos={args.infos})",
+                 _rate(DisasterZoneVecEnv(cfg, n, infos=args.infos), actions)))
     dummy = _rate(DummyVecEnv([lambda: EgocentricObservation(DisasterZoneEnv(**cfg.kwargs()))
                                for _ in range(n)]),
                   rng.integers(0, 4, (args.dummy_steps // n, n)))
@@ -63,8 +73,8 @@ def main(argv=None) -> int:
           f"random actions, one core")
     print("| env | steps/s (CPU time) | steps/s (wall) | x DummyVecEnv (CPU) |")
     print("|---|---:|---:|---:|")
-    print(f"| DisasterZoneVecEnv (infos={args.infos}) | {vec[0]:,.0f} | {vec[1]:,.0f} | "
-          f"{vec[0] / dummy[0]:.1f} |")
+    for name, (cpu, wall) in rows:
+        print(f"| {name} | {cpu:,.0f} | {wall:,.0f} | {cpu / dummy[0]:.1f} |")
     print(f"| SB3 DummyVecEnv of EgocentricObservation(DisasterZoneEnv) | {dummy[0]:,.0f} | "
           f"{dummy[1]:,.0f} | 1.0 |")
     return 0

@@ -19,7 +19,7 @@ import pandas as pd
 
 from dzenv.keys import unpack_keys
 from dzenv.world import ACTION_NAMES
-from extractors.formats import read_json
+from extractors.formats import read_rules_json
 
 
 def seed_figures(out: Path, preset: str, agent: str, seed: int) -> dict | None:
@@ -69,7 +69,7 @@ def seed_figures(out: Path, preset: str, agent: str, seed: int) -> dict | None:
                 f"{100 * wall.mean():.2f}% / {100 * obstacle.mean():.2f}%"
     rules_path = cell / "rules.json"
     if rules_path.is_file():
-        rs = read_json(rules_path)
+        rs = read_rules_json(rules_path)
         sizes = np.array([len(r.states) for r in rs.rules])
         top = rs.rules[int(np.argmax(sizes))]
         mean_q = np.array(top.stats["mean_q"])

@@ -1,0 +1,137 @@
+"""One episode, written once: reset from a layout, step, termination, truncation, counters.
+
+Every player of DisasterZone calls these two compiled functions: the Gymnasium environment
+(``dzenv.env``), the vector environment (``dzenv.vector``), the compiled tabular learner
+(``agents.qtable_fast``) and the two-level agent. They work on plain arrays so that numba can
+run millions of episodes inside one loop:
+
+- ``world``: the environment's constants, a ``World`` built once by ``make_world(config)``;
+- ``grid``: ``int8[n_rows, n_cols]``, the grid codes of ``dzenv.world`` (changed in place);
+- ``ep``: ``int64[EP_SIZE]``, the episode's counters, indexed by ``EP_ROW`` ... ``EP_START``.
+
+The step limit is spelt one way: ``EnvConfig.max_steps`` is an integer or ``None`` (no
+limit), and compiled code reads ``EnvConfig.step_limit`` (``World.step_limit``), the same
+limit as an int that is ``dzenv.config.NO_STEP_LIMIT`` (0) where there is none.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+from dzenv.config import NO_STEP_LIMIT, EnvConfig
+from dzenv.layout import parse_map
+from dzenv.world import (
+    count_survivors,
+    direction_of,
+    is_terminal,
+    needs_draw,
+    sample_layout,
+    step_world,
+)
+
+# The episode's counters: agent cell, battery, steps taken, survivors left and at the start.
+EP_ROW, EP_COL, EP_BATTERY, EP_STEPS, EP_LEFT, EP_START = range(6)
+EP_SIZE = 6
+
+# ``fixed_grid`` is the fixed layout's grid, or a blank one of the right shape when layouts are
+# sampled (``use_fixed`` False). ``rewards`` is ``(move, obstacle, rescue)``.
+World = namedtuple("World", "fixed_grid fixed_row fixed_col use_fixed n_obstacles n_survivors "
+                            "n_chargers corner max_battery battery_cap thesis rewards "
+                            "step_limit")
+
+
+def make_world(config: EnvConfig) -> World:
+    """The compiled episode's constants for ``config``."""
+    if config.layout is not None:
+        grid, (row, col) = parse_map(config.layout)
+    else:
+        grid, row, col = np.zeros((config.n_rows, config.n_cols), np.int8), 0, 0
+    return World(
+        fixed_grid=np.ascontiguousarray(grid, dtype=np.int8), fixed_row=int(row),
+        fixed_col=int(col), use_fixed=config.layout is not None,
+        n_obstacles=int(config.n_obstacles), n_survivors=int(config.n_survivors),
+        n_chargers=int(config.n_chargers), corner=bool(config.corner),
+        max_battery=int(config.max_battery), battery_cap=int(config.battery_cap),
+        thesis=bool(config.thesis), rewards=tuple(float(r) for r in config.rewards),
+        step_limit=int(config.step_limit))
+
+
+@njit(cache=True)
+def start_episode(world, grid, ep, row, col):
+    """Start an episode on the layout already in ``grid`` with the agent at (row, col)."""
+    ep[EP_ROW], ep[EP_COL] = row, col
+    ep[EP_BATTERY] = world.max_battery
+    ep[EP_STEPS] = 0
+    ep[EP_LEFT] = count_survivors(grid)
+    ep[EP_START] = ep[EP_LEFT]
+
+
+@njit(cache=True)
+def reset_episode(world, rng, grid, ep):
+    """A new episode: the fixed layout, or one drawn from ``rng`` (``sample_layout``)."""
+    if world.use_fixed:
+        grid[:, :] = world.fixed_grid
+        start_episode(world, grid, ep, world.fixed_row, world.fixed_col)
+    else:
+        drawn, row, col = sample_layout(rng, grid.shape[0], grid.shape[1], world.n_obstacles,
+                                        world.n_survivors, world.n_chargers, world.corner)
+        grid[:, :] = drawn
+        start_episode(world, grid, ep, row, col)
+
+
+@njit(cache=True)
+def truncated_at(world, steps):
+    return world.step_limit != NO_STEP_LIMIT and steps >= world.step_limit
+
+
+@njit(cache=True)
+def step_draw(world, rng):
+    """The uniform number a step of ``world`` draws from ``rng`` (0.0, drawing nothing, where
+    the moves are deterministic). Python callers draw it themselves (``needs_draw``): a
+    generator costs about 30 us to pass into compiled code."""
+    return rng.random() if needs_draw(world) else 0.0
+
+
+@njit(cache=True)
+def step_episode(world, grid, ep, action, u):
+    """One step of the chosen ``action``: ``(reward, terminated, truncated, hit, rescued)``.
+    ``u`` is the step's uniform draw (``step_draw``), which the transition model
+    (``dzenv.world.direction_of``) reads where the moves are left to chance."""
+    direction = direction_of(world, action, u)
+    row, col, battery, reward, hit, rescued = step_world(
+        grid, ep[EP_ROW], ep[EP_COL], ep[EP_BATTERY], direction, world.max_battery,
+        world.thesis, world.rewards)
+    ep[EP_ROW], ep[EP_COL], ep[EP_BATTERY] = row, col, battery
+    ep[EP_STEPS] += 1
+    if rescued:
+        ep[EP_LEFT] -= 1
+    terminated = is_terminal(ep[EP_LEFT], battery)
+    return reward, terminated, truncated_at(world, ep[EP_STEPS]), hit, rescued
+
+
+# --- a record of the steps a compiled loop plays, for tests that replay them elsewhere ---
+# ``actions[t]`` taken, then ``rewards[t]``, ``counters[t]`` (``ep`` after the step) and
+# ``flags[t]`` (terminated, truncated, hit, rescued); ``count[0]`` steps recorded so far. A
+# loop records its first ``capacity`` steps; capacity 0 records nothing.
+Trace = namedtuple("Trace", "actions rewards counters flags count")
+
+
+def make_trace(capacity: int = 0) -> Trace:
+    return Trace(np.zeros(capacity, np.int64), np.zeros(capacity), np.zeros(
+        (capacity, EP_SIZE), np.int64), np.zeros((capacity, 4), np.bool_),
+        np.zeros(1, np.int64))
+
+
+@njit(cache=True)
+def record_step(trace, ep, action, reward, terminated, truncated, hit, rescued):
+    t = trace.count[0]
+    if t >= trace.actions.size:
+        return
+    trace.actions[t], trace.rewards[t] = action, reward
+    trace.counters[t, :] = ep
+    trace.flags[t, 0], trace.flags[t, 1] = terminated, truncated
+    trace.flags[t, 2], trace.flags[t, 3] = hit, rescued
+    trace.count[0] = t + 1
