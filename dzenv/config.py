@@ -41,6 +41,8 @@ class EnvConfig:
     reward_obstacle: float = REWARD_OBSTACLE
     reward_rescue: float = REWARD_RESCUE
     start: str = "random"
+    # Dynamics: the chance that a move slips to one of the two perpendicular directions.
+    slip: float = 0.0
     # Derived from ``layout`` (or ``size``); not constructor arguments.
     n_rows: int = field(init=False)
     n_cols: int = field(init=False)
@@ -57,6 +59,8 @@ class EnvConfig:
         for name in ("reward_move", "reward_obstacle", "reward_rescue"):
             check_number(name, getattr(self, name), -1e6, 1e6)
             object.__setattr__(self, name, float(getattr(self, name)))
+        check_number("slip", self.slip, 0.0, 1.0)
+        object.__setattr__(self, "slip", float(self.slip))
         check_int("max_battery", self.max_battery, 1, 10_000)
         # None: no step limit.
         check_int("max_steps", self.max_steps, 1, 1_000_000, none_ok=True)

@@ -147,7 +147,7 @@ class DisasterZoneEnv(gym.Env):
     ```python
     DisasterZoneEnv(size=4, n_obstacles=5, n_survivors=4, n_chargers=2, max_battery=20,
                     max_steps=100, rules="v1", layout=None, reward_move=-2.0,
-                    reward_obstacle=-3.0, reward_rescue=4.0, start="random",
+                    reward_obstacle=-3.0, reward_rescue=4.0, start="random", slip=0.0,
                     render_mode=None)
     ```
     The keyword arguments other than ``render_mode`` are ``dzenv.EnvConfig``'s fields, which
@@ -169,6 +169,9 @@ class DisasterZoneEnv(gym.Env):
     - ``reward_move``, ``reward_obstacle``, ``reward_rescue``: finite numbers within +-1e6
       (stored as floats).
     - ``start``: ``"random"`` or ``"corner"``; applies to sampled layouts only.
+    - ``slip``: a number in [0, 1], the chance that a move slips to one of the two
+      perpendicular directions, half each (``dzenv.world.move_outcomes``), drawn from
+      ``np_random``; 0 by default.
     - ``render_mode``: ``None``, ``"ansi"`` (the map in its symbols, ``A`` over the agent's
       cell, then a battery and survivors line) or ``"rgb_array"`` (a ``uint8`` image).
 

@@ -40,7 +40,7 @@ EP_SIZE = 6
 # sampled (``use_fixed`` False). ``rewards`` is ``(move, obstacle, rescue)``.
 World = namedtuple("World", "fixed_grid fixed_row fixed_col use_fixed n_obstacles n_survivors "
                             "n_chargers corner max_battery battery_cap thesis rewards "
-                            "step_limit")
+                            "step_limit slip")
 
 
 def make_world(config: EnvConfig) -> World:
@@ -56,7 +56,7 @@ def make_world(config: EnvConfig) -> World:
         n_chargers=int(config.n_chargers), corner=bool(config.corner),
         max_battery=int(config.max_battery), battery_cap=int(config.battery_cap),
         thesis=bool(config.thesis), rewards=tuple(float(r) for r in config.rewards),
-        step_limit=int(config.step_limit))
+        step_limit=int(config.step_limit), slip=float(config.slip))
 
 
 @njit(cache=True)

@@ -31,8 +31,12 @@ START_MODES = ("random", "corner")
 
 _DROW = np.array([-1, 1, 0, 0], dtype=np.int64)
 _DCOL = np.array([0, 0, -1, 1], dtype=np.int64)
-# The most outcomes one move can have.
-MAX_OUTCOMES = 1
+# The two directions at right angles to each action (Up/Down <-> Left/Right).
+_PERPENDICULAR = np.array([[LEFT, RIGHT], [LEFT, RIGHT], [UP, DOWN], [UP, DOWN]],
+                          dtype=np.int64)
+# The most outcomes one move can have: the chosen direction and, under slip, the two at right
+# angles to it.
+MAX_OUTCOMES = 3
 
 
 # --- the transition model: where a chosen action actually moves ----------------------------
@@ -44,23 +48,33 @@ MAX_OUTCOMES = 1
 @njit(cache=True)
 def move_outcomes(world, action, dirs, probs):
     """The directions the agent may move when it chooses ``action``, with their probabilities,
-    written into ``dirs``/``probs`` (length ``MAX_OUTCOMES``); returns how many there are."""
-    dirs[0], probs[0] = action, 1.0
-    return 1
+    written into ``dirs``/``probs`` (length ``MAX_OUTCOMES``); returns how many there are.
+    Slip (``world.slip`` = p, FrozenLake's slippery ice): the move goes to one of the two
+    perpendicular directions instead with probability p, p/2 each; a slipped move into an
+    obstacle or the border is a bump like any other."""
+    if world.slip <= 0.0:
+        dirs[0], probs[0] = action, 1.0
+        return 1
+    dirs[0], probs[0] = action, 1.0 - world.slip
+    dirs[1], probs[1] = _PERPENDICULAR[action, 0], world.slip / 2.0
+    dirs[2], probs[2] = _PERPENDICULAR[action, 1], world.slip / 2.0
+    return 3
 
 
 @njit(cache=True)
 def needs_draw(world):
     """Whether a step draws a uniform number. Deterministic moves draw nothing, so the random
     streams of layouts and exploration stay what they are without the variant."""
-    return False
+    return world.slip > 0.0
 
 
 @njit(cache=True)
 def direction_of(world, action, u):
     """The direction a chosen ``action`` moves, given the step's uniform draw ``u`` in [0, 1)
     (ignored without a draw): the inverse of ``move_outcomes``'s distribution."""
-    return action
+    if world.slip <= 0.0 or u >= world.slip:
+        return action
+    return _PERPENDICULAR[action, 0] if u < world.slip / 2.0 else _PERPENDICULAR[action, 1]
 
 
 @njit(cache=True)

@@ -1,7 +1,8 @@
 """One episode, every player: the Gymnasium env, the vector env in both autoreset modes and the
 compiled learners' loops play identical trajectories from the same seeds, for scripted action
-sequences and for a learnt policy's, under both rule sets (``dzenv.episode`` is the one
-implementation they share; this checks that none of them bends it)."""
+sequences and for a learnt policy's, under both rule sets and with slip (``dzenv.episode`` is
+the one implementation they share; this checks that none of them bends it, and that each draws
+its randomness in the same order)."""
 
 import numpy as np
 import pytest
@@ -18,11 +19,17 @@ N_SEEDS = 1000
 CONFIG = EnvConfig(max_steps=60)  # thesis sizes; a limit that binds, so truncation is played
 
 
-def reference(cfg, seed, choose):
+def reference(cfg, seed, choose, stream=None):
     """Play ``seed`` through ``DisasterZoneEnv``: per step (action, reward, terminated,
-    truncated, hit, rescued, row, col, battery, steps, survivors left, state after)."""
+    truncated, hit, rescued, row, col, battery, steps, survivors left, state after). With
+    ``stream`` the env draws layout and slip from that generator (a learner's, shared with its
+    exploration) instead of its own."""
     env = DisasterZoneEnv(**cfg.kwargs())
-    obs, info = env.reset(seed=seed)
+    if stream is None:
+        obs, info = env.reset(seed=seed)
+    else:
+        env.np_random = stream
+        obs, info = env.reset()
     steps, done = [], False
     while not done:
         action = choose(env, len(steps))
@@ -49,9 +56,13 @@ def greedy(agent):
     return choose
 
 
-@pytest.fixture(scope="module", params=["v1", "thesis"])
+WORLDS = {"v1": CONFIG, "thesis": CONFIG.replace(rules="thesis"),
+          "v1-slip": CONFIG.replace(slip=0.2)}
+
+
+@pytest.fixture(scope="module", params=list(WORLDS))
 def rules_and_agent(request):
-    cfg = CONFIG.replace(rules=request.param)
+    cfg = WORLDS[request.param]
     agent = make_agent("qtable", cfg, seed=0)
     agent.learn(3000)
     return cfg, agent
@@ -93,14 +104,23 @@ def test_vector_env_plays_the_reference_trajectories(trajectories, mode):
 
 def assert_loop_plays_the_env(agent, cfg, epsilon):
     """For every seed, the first episode the compiled loop plays from ``default_rng(seed)``
-    (exploring with ``epsilon``), recorded in the loop, replayed through the env from the
-    same seed: the same rewards, flags and states."""
+    (exploring with ``epsilon``), recorded in the loop, replayed through the env on the same
+    stream: the same actions, rewards, flags and states."""
     for seed in range(N_SEEDS):
         agent._rng, agent._epsilon = np.random.default_rng(seed), epsilon
         trace = make_trace(int(cfg.max_steps) + 1)
         agent.learn(1, trace=trace)
         n = int(trace.count[0])
-        ref = reference(cfg, seed, lambda env, t, a=trace.actions: int(a[t]))
+        # One generator for layout, exploration and slip, drawn in the learner's order
+        # (``agents.tabular.q_learning``'s): per step the exploration draw, then the env's.
+        stream = np.random.default_rng(seed)
+
+        def choose(env, t, a=trace.actions, stream=stream):
+            if stream.random() < epsilon:
+                assert int(stream.integers(0, 4)) == a[t]
+            return int(a[t])
+
+        ref = reference(cfg, seed, choose, stream)
         assert len(ref) == n, seed
         for t in range(n):
             _, reward, te, tr, hit, resc, row, col, battery, steps, left, _ = ref[t]
