@@ -53,7 +53,8 @@ _KEEP_PLANS = 64
 _MAX_VALUE = 2.0**52
 
 
-def return_width(max_steps: int, max_battery: int, battery_cap: int, rewards) -> float:
+def return_width(max_steps: int, max_battery: int, battery_cap: int, rewards,
+                 flat_step: float = 0.0) -> float:
     """An upper bound on the gap between the returns of any two (partial) episodes.
 
     One step pays ``base - (max_battery - battery)`` with ``base`` one of the three constants
@@ -62,7 +63,8 @@ def return_width(max_steps: int, max_battery: int, battery_cap: int, rewards) ->
     """
     lo = min(rewards) - max_battery
     hi = max(rewards) - max_battery + battery_cap
-    return max_steps * (max(hi, 0.0) - min(lo, 0.0))
+    # Running flat adds up to ``max_steps`` steps at ``flat_step`` once.
+    return max_steps * (max(hi, 0.0) - min(lo, 0.0) + abs(flat_step))
 
 
 def _power_of_ten_above(x: float) -> float:
@@ -70,9 +72,9 @@ def _power_of_ten_above(x: float) -> float:
 
 
 def lexicographic_constants(max_steps: int, max_battery: int, battery_cap: int, rewards,
-                            n_survivors: int) -> tuple[float, float]:
+                            n_survivors: int, flat_step: float = 0.0) -> tuple[float, float]:
     """``(A, B)`` of the rescue objective: powers of ten, so that values read in decimal."""
-    width = return_width(max_steps, max_battery, battery_cap, rewards)
+    width = return_width(max_steps, max_battery, battery_cap, rewards, flat_step)
     b = _power_of_ten_above(2 * width)
     a = _power_of_ten_above(2 * (b * n_survivors * max_steps + b))
     return a, b
@@ -135,10 +137,13 @@ def _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v_next, p, m, b, a, bon
 
 
 @njit(cache=True)
-def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, k, max_steps, big_a, big_b):
+def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, k, max_steps, big_a, big_b,
+           flat_step):
     """``V[t, cell, mask, battery]``: the best expected value with ``t`` steps left (expectimax
     where moves have several outcomes). A rescue made with ``t`` steps left earns
-    ``big_a + big_b * t`` on top of its reward (0 and 0: return only)."""
+    ``big_a + big_b * t`` on top of its reward (0 and 0: return only). A flat battery with
+    survivors left is worth ``flat_step * t``: the env's ``reward_flat_step`` for each step
+    left, paid on the step that runs flat."""
     n_cells, n_masks, nb = t_pos.shape[0], t_pos.shape[1], t_pos.shape[2]
     v = np.zeros((max_steps + 1, n_cells, n_masks, nb))
     for t in range(1, max_steps + 1):
@@ -151,6 +156,8 @@ def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, k, max_steps, big_a
             for p in range(n_cells):
                 for b in range(nb):
                     if is_terminal(left, b):
+                        if left > 0:
+                            v[t, p, m, b] = flat_step * t
                         continue
                     best = -np.inf
                     for a in range(4):
@@ -164,13 +171,13 @@ def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, k, max_steps, big_a
 
 @njit(cache=True)
 def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, battery,
-            steps_left, big_a, big_b):
+            steps_left, big_a, big_b, flat_step):
     """Play the plan greedily (ties to the lowest action, as ``predict``): the expected
     survivors rescued, return and steps. The distribution over (cell, mask, battery) is carried
     forward step by step; with deterministic moves it is one state, the plan's own path."""
     if t_n.max() == 1:
         return _follow_path(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask,
-                            battery, steps_left, big_a, big_b)
+                            battery, steps_left, big_a, big_b, flat_step)
     n_cells, n_masks, nb = t_pos.shape[0], t_pos.shape[1], t_pos.shape[2]
     now = np.zeros((n_cells, n_masks, nb))
     now[cell, mask, battery] = 1.0
@@ -187,6 +194,8 @@ def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, 
                 for b in range(nb):
                     pr = now[c, m, b]
                     if pr == 0.0 or is_terminal(left, b):
+                        if pr > 0.0 and left > 0 and t < steps_left:
+                            total += pr * flat_step * t  # ran flat on the step before
                         continue
                     alive = True
                     best, best_a = -np.inf, 0
@@ -210,7 +219,7 @@ def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, 
 
 @njit(cache=True)
 def _follow_path(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, battery,
-                 steps_left, big_a, big_b):
+                 steps_left, big_a, big_b, flat_step):
     """``_follow`` where every move has one outcome: walk the one path."""
     rescued, total, steps = 0.0, 0.0, 0.0
     for t in range(steps_left, 0, -1):
@@ -219,6 +228,8 @@ def _follow_path(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, m
             if mask & (1 << j):
                 left -= 1
         if is_terminal(left, battery):
+            if left > 0 and t < steps_left:
+                total += flat_step * t  # ran flat on the step before
             break
         best, best_a = -np.inf, 0
         for a in range(4):
@@ -244,7 +255,8 @@ class _Plan:
         cols = np.array([s[1] for s in survivors], dtype=np.int64)
         self.t = _transitions(make_world(cfg), grid, rows, cols)
         self.big_a, self.big_b = big_a, big_b
-        self.v = _solve(*self.t, len(survivors), cfg.max_steps, big_a, big_b)
+        self.flat_step = cfg.reward_flat_step
+        self.v = _solve(*self.t, len(survivors), cfg.max_steps, big_a, big_b, self.flat_step)
         self.nbytes = self.v.nbytes + sum(a.nbytes for a in self.t)
 
     def mask(self, present) -> int:
@@ -264,7 +276,7 @@ class _Plan:
 
     def follow(self, cell, present, battery, steps_left):
         return _follow(*self.t, self.v, len(self.survivors), cell, self.mask(present), battery,
-                       steps_left, self.big_a, self.big_b)
+                       steps_left, self.big_a, self.big_b, self.flat_step)
 
 
 @declared
@@ -288,11 +300,13 @@ class OracleAgent(Agent):
                              "got max_steps=None (give max_steps an integer)")
         if self.objective == "rescue":
             self.big_a, self.big_b = lexicographic_constants(
-                cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards, cfg.n_survivors)
+                cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards, cfg.n_survivors,
+                cfg.reward_flat_step)
         else:
             self.big_a, self.big_b = 0.0, 0.0
         top = (self.big_a * cfg.n_survivors + self.big_b * cfg.n_survivors * cfg.max_steps
-               + return_width(cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards))
+               + return_width(cfg.max_steps, cfg.max_battery, cfg.battery_cap, cfg.rewards,
+                              cfg.reward_flat_step))
         if top >= _MAX_VALUE:
             raise ValueError(f"values up to {top:.3g} exceed the {_MAX_VALUE:.3g} that float64 "
                              "holds exactly enough; use smaller rewards or fewer max_steps")

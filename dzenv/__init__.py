@@ -1,6 +1,7 @@
 """DisasterZone: a search-and-rescue grid world for interpretable RL.
 
-``import dzenv`` registers ``DisasterZone-v0`` with Gymnasium.
+``import dzenv`` registers ``DisasterZone-v0`` (the thesis's world) and the ladder's named
+worlds (``dzenv.worlds``) with Gymnasium.
 """
 
 from gymnasium.envs.registration import register, registry
@@ -10,6 +11,7 @@ from dzenv.env import DisasterZoneEnv, DZState
 from dzenv.features import FEATURE_NAMES, FEATURES
 from dzenv.layout import format_grid, parse_map
 from dzenv.world import ACTION_NAMES
+from dzenv.worlds import WORLDS, registered_ids, world
 from dzenv.wrappers import (
     EgocentricObservation,
     FlatObservation,
@@ -22,6 +24,9 @@ ENV_ID = "DisasterZone-v0"
 if ENV_ID not in registry:
     # No TimeLimit wrapper: the environment truncates at ``max_steps`` itself.
     register(id=ENV_ID, entry_point="dzenv.env:DisasterZoneEnv")
+for _id, _cfg in registered_ids().items():
+    if _id not in registry and _id != ENV_ID:
+        register(id=_id, entry_point="dzenv.env:DisasterZoneEnv", kwargs=_cfg.kwargs())
 
 
 def make(config: EnvConfig | None = None, view: str | None = None, **kwargs):
@@ -54,5 +59,5 @@ __all__ = [
     "ACTION_NAMES", "DZState", "DisasterZoneEnv", "EgocentricObservation", "EnvConfig", "ENV_ID",
     "FEATURES",
     "FEATURE_NAMES", "FlatObservation", "StateKeyObservation", "SymbolicObservation",
-    "format_grid", "make", "parse_map",
+    "WORLDS", "format_grid", "make", "parse_map", "world",
 ]

@@ -43,6 +43,11 @@ class EnvConfig:
     start: str = "random"
     # Dynamics: the chance that a move slips to one of the two perpendicular directions.
     slip: float = 0.0
+    # The reward of every step left when the battery runs flat with survivors still to rescue
+    # (0: none). Running flat otherwise ends the low-battery penalty early, so a reward-
+    # maximising agent may prefer it to charging; -(max_battery - reward_move) makes it cost
+    # what sitting flat until the step limit would.
+    reward_flat_step: float = 0.0
     # Derived from ``layout`` (or ``size``); not constructor arguments.
     n_rows: int = field(init=False)
     n_cols: int = field(init=False)
@@ -56,7 +61,7 @@ class EnvConfig:
                 object.__setattr__(self, name, int(value))
         check_choice("rules", self.rules, RULE_SETS)
         check_choice("start", self.start, START_MODES)
-        for name in ("reward_move", "reward_obstacle", "reward_rescue"):
+        for name in ("reward_move", "reward_obstacle", "reward_rescue", "reward_flat_step"):
             check_number(name, getattr(self, name), -1e6, 1e6)
             object.__setattr__(self, name, float(getattr(self, name)))
         check_number("slip", self.slip, 0.0, 1.0)

@@ -40,7 +40,7 @@ EP_SIZE = 6
 # sampled (``use_fixed`` False). ``rewards`` is ``(move, obstacle, rescue)``.
 World = namedtuple("World", "fixed_grid fixed_row fixed_col use_fixed n_obstacles n_survivors "
                             "n_chargers corner max_battery battery_cap thesis rewards "
-                            "step_limit slip")
+                            "step_limit slip reward_flat_step")
 
 
 def make_world(config: EnvConfig) -> World:
@@ -56,7 +56,8 @@ def make_world(config: EnvConfig) -> World:
         n_chargers=int(config.n_chargers), corner=bool(config.corner),
         max_battery=int(config.max_battery), battery_cap=int(config.battery_cap),
         thesis=bool(config.thesis), rewards=tuple(float(r) for r in config.rewards),
-        step_limit=int(config.step_limit), slip=float(config.slip))
+        step_limit=int(config.step_limit), slip=float(config.slip),
+        reward_flat_step=float(config.reward_flat_step))
 
 
 @njit(cache=True)
@@ -109,6 +110,10 @@ def step_episode(world, grid, ep, action, u):
     if rescued:
         ep[EP_LEFT] -= 1
     terminated = is_terminal(ep[EP_LEFT], battery)
+    if battery <= 0 and ep[EP_LEFT] > 0 and world.step_limit != NO_STEP_LIMIT:
+        # Flat with survivors left: the steps the episode would still have had, each at
+        # ``reward_flat_step``.
+        reward += world.reward_flat_step * max(world.step_limit - ep[EP_STEPS], 0)
     return reward, terminated, truncated_at(world, ep[EP_STEPS]), hit, rescued
 
 

@@ -1,0 +1,52 @@
+"""The named worlds of the ladder, each a registered Gymnasium id (``dzenv`` registers them on
+import) and a preset of the harness (``benchmarks/presets.toml``).
+
+- ``thesis``: the thesis's world (4x4, 5 obstacles, 4 survivors, 2 chargers, battery 20, 100
+  steps) with the thesis's rewards, ``DisasterZone-v0``. Following the shortest path to the
+  nearest reachable survivor is exactly rescue-optimal there.
+- ``battery8``: 8x8, 12 obstacles, 6 survivors, 3 chargers, battery 14, 200 steps: a battery
+  that binds, so the route order and when to charge matter (nearest-first rescues about 0.74,
+  the exact oracle about 0.98). Its reward is rescue-aligned (``ALIGNED``).
+
+Each world has a slip variant (``slip=0.1``: ``...-Slip-v0``). The version in an id is bumped
+whenever the dynamics or rewards behind it change, as Gymnasium's convention asks.
+"""
+
+from __future__ import annotations
+
+from dzenv.config import EnvConfig
+
+
+def aligned(max_battery: int) -> dict:
+    """A rescue-aligned reward: a rescue (+50) outweighs any detour's battery cost, and running
+    the battery flat with survivors left costs every step left at the price of a step at
+    battery 0 (-2 - max_battery), so it is no escape from the low-battery penalty. On the
+    battery-bound 8x8 the return-optimal oracle then rescues what the rescue oracle does
+    (0.9833 both on 100 held-out layouts; ``python -m benchmarks.scripts.ladder_ceilings``)."""
+    return {"reward_rescue": 50.0, "reward_flat_step": -(2.0 + max_battery)}
+
+
+WORLDS: dict[str, EnvConfig] = {
+    "thesis": EnvConfig(),
+    "battery8": EnvConfig(size=8, n_obstacles=12, n_survivors=6, n_chargers=3, max_battery=14,
+                          max_steps=200, **aligned(14)),
+}
+SLIP = 0.1
+IDS: dict[str, str] = {"thesis": "DisasterZone-v0", "battery8": "DisasterZone-Battery8x8-v0"}
+
+
+def world(name: str, slip: bool = False) -> EnvConfig:
+    """The named world's configuration (with ``slip=SLIP`` where ``slip``)."""
+    if name not in WORLDS:
+        raise ValueError(f"unknown world {name!r}; allowed: {', '.join(WORLDS)}")
+    cfg = WORLDS[name]
+    return cfg.replace(slip=SLIP) if slip else cfg
+
+
+def registered_ids() -> dict[str, EnvConfig]:
+    """Every registered id and its configuration: each world, and its slip variant."""
+    out = {}
+    for name, env_id in IDS.items():
+        out[env_id] = world(name)
+        out[env_id.replace("-v", "-Slip-v")] = world(name, slip=True)
+    return out
