@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
@@ -91,6 +92,32 @@ class TrainingVecEnv(VecEnvWrapper):
         if self.reward_scale != 1.0:
             rewards = rewards * np.float32(self.reward_scale)
         return obs, rewards, dones, infos
+
+
+class BudgetBar(BaseCallback):
+    """A training bar that stops at the budget. SB3's own (``progress_bar=True``) adds
+    ``n_envs`` per step and SB3 runs whole rollouts past the budget, so it ends past its
+    total (30,720/30,000); this one counts the same steps, clamped."""
+
+    def __init__(self, budget: int, desc: str):
+        super().__init__()
+        self.budget, self.desc, self.bar = int(budget), desc, None
+
+    def _on_training_start(self) -> None:
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(total=self.budget, desc=self.desc, unit="step", leave=False)
+
+    def _on_step(self) -> bool:
+        self.bar.update(min(self.training_env.num_envs, self.budget - self.bar.n))
+        return True
+
+    def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 @declared
@@ -157,8 +184,12 @@ class SB3Agent(Agent):
         model = self.model
         torch.set_num_threads(1)
         done_before = len(self._train_env.rows)
-        model.learn(total_timesteps=int(budget), progress_bar=progress,
-                    reset_num_timesteps=False)
+        bar = BudgetBar(budget, self.name) if progress else None
+        try:
+            model.learn(total_timesteps=int(budget), callback=bar, reset_num_timesteps=False)
+        finally:  # an interrupted training leaves no bar behind
+            if bar is not None:
+                bar.close()
         curve = pd.DataFrame(self._train_env.rows[done_before:], columns=list(CURVE_COLUMNS))
         curve["episode"] = np.arange(done_before, done_before + len(curve))
         return curve

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import difflib
 import hashlib
 import json
 import re
 import tomllib
 from dataclasses import dataclass, field
+from decimal import Decimal
 from pathlib import Path
 
 PRESETS_PATH = Path(__file__).with_name("presets.toml")
@@ -21,6 +23,13 @@ SECTIONS = ("env", "budget", "agents", "extractors", "experience", "validator")
 
 class HarnessError(ValueError):
     """Bad input to the harness: the CLI prints it as one line and exits with status 2."""
+
+
+def did_you_mean(word: str, choices) -> str:
+    """``"; did you mean 'size'?"`` when ``word`` is a near miss of one of ``choices``, else
+    ``""``: the tail of a one-line error about an unknown name."""
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 @dataclass
@@ -42,7 +51,7 @@ class StudyConfig:
 def load_presets(path: Path = PRESETS_PATH) -> dict[str, dict]:
     try:
         with open(path, "rb") as fh:
-            presets = tomllib.load(fh)
+            presets = tomllib.load(fh, parse_float=parse_float)
     except tomllib.TOMLDecodeError as exc:
         raise HarnessError(f"{path}: not valid TOML ({exc})") from exc
     for name, preset in presets.items():
@@ -56,25 +65,43 @@ def load_presets(path: Path = PRESETS_PATH) -> dict[str, dict]:
 def get_preset(name: str, path: Path = PRESETS_PATH) -> dict:
     presets = load_presets(path)
     if name not in presets:
-        raise HarnessError(f"unknown preset {name!r}; allowed: {', '.join(presets)}")
+        raise HarnessError(f"unknown preset {name!r}; allowed: {', '.join(presets)}"
+                           f"{did_you_mean(name, presets)}")
     return copy.deepcopy(presets[name])
 
 
 # --- --set parsing ---------------------------------------------------------------------------
 _INT = re.compile(r"[+-]?\d[\d_]*")
+_EXPONENT = re.compile(r"[+-]?\d[\d_]*(\.[\d_]*)?[eE][+-]?\d+")
 _WORDS = {"true": True, "false": False, "null": None, "none": None}
+# Beyond a float's range ``1e400`` is inf as a float; built as an int it would only cost time.
+_MAX_EXPONENT = 308
+
+
+def parse_float(text: str):
+    """A float literal, except that one written with an exponent whose value is a whole
+    number (``1e6``, ``2.5e3``) is that int: budgets and counts are written so, and an
+    integer parameter refuses floats. ``1.5`` and ``3.0`` stay floats. The same rule for
+    ``--set`` values and presets (``tomllib``'s ``parse_float``)."""
+    if _EXPONENT.fullmatch(text.strip()):
+        exact = Decimal(text.strip().replace("_", ""))
+        if exact.adjusted() <= _MAX_EXPONENT and exact == exact.to_integral_value():
+            return int(exact)
+    return float(text)
 
 
 def parse_value(text: str):
-    """A JSON-ish literal: int (``1_000`` too), float, true/false, null/none, a JSON list or
-    quoted string; anything else is the string itself. Never ``eval``."""
+    """A JSON-ish literal: int (``1_000`` and ``1e6`` too), float, true/false, null/none, a
+    JSON list or quoted string; anything else is the string itself. Never ``eval``."""
     stripped = text.strip()
     if stripped.lower() in _WORDS:
         return _WORDS[stripped.lower()]
     if _INT.fullmatch(stripped):
         return int(stripped.replace("_", ""))
+    if _EXPONENT.fullmatch(stripped):  # 1_000e3: Python's spelling, which JSON refuses
+        return parse_float(stripped)
     try:
-        value = json.loads(stripped)
+        value = json.loads(stripped, parse_float=parse_float)
     except json.JSONDecodeError:
         return text
     return value
@@ -88,7 +115,7 @@ def parse_override(item: str) -> tuple[tuple[str, ...], object]:
                            "agents.qtable.alpha=0.2 or env.rules=thesis")
     if path[0] not in SECTIONS:
         raise HarnessError(f"--set {key!r}: unknown section {path[0]!r}; allowed: "
-                           f"{', '.join(SECTIONS)}")
+                           f"{', '.join(SECTIONS)}{did_you_mean(path[0], SECTIONS)}")
     depth = 3 if path[0] in ("agents", "extractors") else 2
     if len(path) != depth:
         example = {"agents": "agents.qtable.alpha", "extractors": "extractors.kmeans.k"}
@@ -134,12 +161,15 @@ def check_value(where: str, value, default):
     return value
 
 
-def check_section(where: str, params: dict, defaults: dict) -> dict:
+def check_section(where: str, params: dict, defaults: dict, also: tuple[str, ...] = ()) -> dict:
+    """``params`` checked against ``defaults``; ``also`` names keys taken out before (an
+    agent's budget), for the list of allowed keys only."""
     out = {}
     for key, value in params.items():
         if key not in defaults:
-            allowed = ", ".join(sorted(defaults)) or "none"
-            raise HarnessError(f"{where}: unknown key {key!r}; allowed: {allowed}")
+            names = sorted({*defaults, *also})
+            raise HarnessError(f"{where}: unknown key {key!r}; allowed: "
+                               f"{', '.join(names) or 'none'}{did_you_mean(key, names)}")
         out[key] = check_value(f"{where}.{key}", value, defaults[key])
     return out
 
@@ -179,7 +209,8 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
         budget = check_value(f"agents.{name}.budget", budget, 1)
         if budget < 1:
             raise HarnessError(f"agents.{name}.budget must be positive, got {budget}")
-        params = check_section(f"agents.{name}", section, cls.param_defaults())
+        params = check_section(f"agents.{name}", section, cls.param_defaults(),
+                               also=("budget",))
         check_agent(name, cls, env, params)
         if name in agent_names:
             agents[name] = {"budget": budget, "budget_unit": cls.budget_unit, "params": params}

@@ -28,6 +28,7 @@ import pandas as pd
 from benchmarks.config import HarnessError, resolve
 from benchmarks.stats import bootstrap_ci
 from dzenv.plumbing.files import atomic_path, atomic_write
+from dzenv.plumbing.plugins import PluginLoadError
 
 FIDELITY_GOAL = 0.95
 RESCUE_GOAL = 0.90
@@ -245,7 +246,7 @@ def main(argv=None) -> int:
     p.add_argument("--sizes", nargs="+", type=_positive, default=list(DEFAULT_SIZES),
                    help="rule budgets max_rules (default 4 8 16 32 64 128 256)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
-    p.add_argument("--set", dest="overrides", action="append", default=[],
+    p.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
                    metavar="KEY=VALUE", help="the study's --set overrides, the same way")
     p.add_argument("--out", type=Path, default=None,
                    help="where the fronts go (default STUDY/fronts)")
@@ -257,7 +258,7 @@ def main(argv=None) -> int:
     try:
         rows = run_fronts(args.study, args.preset, args.agents, args.extractors, args.sizes,
                           args.seeds, args.overrides, out, progress=not args.quiet)
-    except (HarnessError, ValueError) as exc:
+    except (HarnessError, ValueError, PluginLoadError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     summary = write_summary(rows, out, command)

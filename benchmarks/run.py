@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 EPILOG = """\
@@ -13,15 +14,16 @@ examples:
   python -m benchmarks.run --preset thesis --set env.rules=thesis --agent qtable \\
       --extractor kmeans --out results/thesis-reproduction
   python -m benchmarks.run --preset tiny --agent qtable --extractor tree \\
-      --set agents.qtable.alpha=0.2 --set agents.qtable.budget=5000 \\
+      --set agents.qtable.alpha=0.2 agents.qtable.budget=5e3 \\
       --set validator.n_policy_episodes=100
   python -m benchmarks.run --agent all --extractor all --executor ray --ray-address auto
   python -m benchmarks.run --list
 
 --set keys: env.KEY (size, n_obstacles, n_survivors, n_chargers, max_battery, max_steps,
 rules, layout), agents.AGENT.budget and agents.AGENT.PARAM, extractors.EXTRACTOR.PARAM,
-experience.KEY, validator.KEY, budget.episodes / budget.steps. Values are
-literals (5000, 0.2, true, null, thesis, "[64, 64]"); a value must have its default's type.
+experience.KEY, validator.KEY, budget.episodes / budget.steps; one --set takes several.
+Values are literals (5000, 1_000_500, 1e6, 0.2, true, null, thesis, "[64, 64]"); a value
+must have its default's type (1e6 and 2.5e3 are integers, 1.5 is not).
 
 A rerun with the same --out skips finished cells and retries failed ones. Bad input exits
 with status 2 and one line."""
@@ -44,8 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     seeds.add_argument("--n-seeds", type=int, metavar="N", help="seeds 0..N-1")
     p.add_argument("--preset", default="tiny",
                    help="named preset from benchmarks/presets.toml (default: tiny)")
-    p.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="KEY=VALUE", help="override one preset value (repeatable)")
+    p.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
+                   metavar="KEY=VALUE",
+                   help="override preset values: --set a=1 b=2, or --set a=1 --set b=2")
     p.add_argument("--out", metavar="DIR",
                    help="study folder (default: runs/<preset>; the published study lives "
                         "under results/, written with an explicit --out)")
@@ -123,9 +126,10 @@ def run(args, command: list[str]) -> int:
     from benchmarks.executors import make_executor
     from benchmarks.folder import cells_on_disk
     from benchmarks.report import write_report
-    from benchmarks.study import run_study
+    from benchmarks.study import on_terminal, run_study
     from extractors import available_extractors
 
+    started = time.monotonic()
     if args.n_seeds is not None and args.n_seeds < 1:
         raise HarnessError(f"--n-seeds must be at least 1, got {args.n_seeds}")
     seeds = list(range(args.n_seeds)) if args.n_seeds else list(dict.fromkeys(args.seeds or [0]))
@@ -145,15 +149,18 @@ def run(args, command: list[str]) -> int:
     except ValueError as exc:
         raise HarnessError(str(exc)) from exc
     out = Path(args.out) if args.out is not None else Path("runs") / args.preset
-    progress = not args.quiet and args.executor == "local"
-    cells = run_study(config, seeds, out, executor, command, quiet=args.quiet,
+    # Training bars redraw one line with \r: in a log file or a pipe that is a heap of
+    # fragments, so there the driver's plain lines are all the progress shown.
+    progress = not args.quiet and args.executor == "local" and on_terminal(sys.stderr)
+    study = run_study(config, seeds, out, executor, command, quiet=args.quiet,
                       train_progress=progress,
                       log=lambda msg: print(msg, file=sys.stderr))
+    cells = study.cells
     # The report covers the whole study folder, whichever runs made its cells.
     everything = list(dict.fromkeys([*cells_on_disk(out), *cells]))
     paths = write_report(out, everything, config.as_dict(), command, skipped=skipped)
     if not args.quiet:
-        print(f"report: {paths['report']}", file=sys.stderr)
+        print(study.summary(time.monotonic() - started, paths["report"]), file=sys.stderr)
     failed = sum(1 for c in cells if not (c.folder(out) / "metrics.json").is_file())
     return 1 if failed else 0
 

@@ -27,7 +27,7 @@ def ray_cluster(plugin):
 
 def test_ray_executor(ray_cluster, tmp_path):
     config = resolve("tiny", [], ["random"], ["lookup", "failing"])
-    cells = run_study(config, [0, 1], tmp_path, RayExecutor(), ["test"], quiet=True)
+    cells = run_study(config, [0, 1], tmp_path, RayExecutor(), ["test"], quiet=True).cells
     summary = load_summary(tmp_path, cells).set_index(["extractor", "seed"])
     assert summary.loc[("lookup", 0), "status"] == "ok"
     assert summary.loc[("failing", 1), "status"] == "failed"

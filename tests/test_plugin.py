@@ -159,3 +159,15 @@ def test_agent_plugins_are_found_through_entry_points(installed):
         agent_class("broken_agent")
     with pytest.raises(UnknownAgentError, match="unknown agent 'nope'; allowed: .*demo_right"):
         make_agent("nope", EnvConfig())
+
+
+def test_a_near_miss_of_a_name_gets_a_suggestion():
+    from agents import UnknownAgentError, agent_class
+
+    with pytest.raises(UnknownExtractorError,
+                       match=r"^unknown extractor 'kmean'; allowed: .*; did you mean 'kmeans'\?$"):
+        make_extractor("kmean")
+    with pytest.raises(UnknownAgentError, match=r"; did you mean 'qtable'\?$"):
+        agent_class("qtabel")
+    with pytest.raises(UnknownExtractorError, match=r"allowed: [^;]*$"):  # nothing near
+        extractor_class("zzzzzz")

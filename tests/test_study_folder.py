@@ -304,7 +304,8 @@ def test_kill_9_of_one_worker_fails_only_its_group(plugin, tmp_path):
     failed = [json.loads(p.read_text()) for p in tmp_path.glob("cells/**/failed.json")]
     assert len(failed) == 1 and "WorkerDied" in failed[0]["error"], failed
     assert len(list(tmp_path.glob("cells/**/metrics.json"))) == 3
-    assert "random:" in err  # each worker's own training progress reaches the terminal
+    # Off a terminal (stderr is a pipe here) progress comes as plain lines, never bar redraws.
+    assert "\r" not in err and "cells: 4/4 done, 1 failed" in err
 
 
 # --- benchmarks.validate --------------------------------------------------------------------

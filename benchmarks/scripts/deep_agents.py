@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="training and evaluation seed")
     parser.add_argument("--episodes", type=int, default=1000, help="held-out episodes")
     parser.add_argument("--rules", default="v1")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
+    parser.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=JSON",
                         help="an agent parameter, e.g. --set 'net_arch=[128, 128]'")
     args = parser.parse_args(argv)
     params = {}

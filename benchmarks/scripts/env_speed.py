@@ -17,7 +17,8 @@ from numba import njit
 
 import dzenv
 from dzenv.config import EnvConfig
-from dzenv.world import RULE_SETS, is_terminal, sample_layout, step_world
+from dzenv.episode import EP_SIZE, make_world, reset_episode, step_draw, step_episode
+from dzenv.world import RULE_SETS
 
 
 def _gym_loop(env, n_steps: int, seed: int) -> float:
@@ -33,33 +34,29 @@ def _gym_loop(env, n_steps: int, seed: int) -> float:
 
 
 @njit(cache=True)
-def fast_loop(rng, n_steps, n_rows, n_cols, n_obstacles, n_survivors, n_chargers,
-              max_battery, max_steps, thesis, rewards):
-    """The tabular learner's inner loop without the learning: returns (episodes, total reward)."""
-    grid, row, col = sample_layout(rng, n_rows, n_cols, n_obstacles, n_survivors, n_chargers)
-    battery, left, t = max_battery, n_survivors, 0
+def fast_loop(rng, n_steps, world):
+    """The tabular learner's inner loop without the learning (``dzenv.episode``'s episode,
+    random actions): returns (episodes, total reward)."""
+    grid = np.empty_like(world.fixed_grid)
+    ep = np.zeros(EP_SIZE, np.int64)
+    reset_episode(world, rng, grid, ep)
     episodes, total = 0, 0.0
     for _ in range(n_steps):
         action = rng.integers(0, 4)
-        row, col, battery, reward, _, rescued = step_world(grid, row, col, battery, action,
-                                                           max_battery, thesis, rewards)
+        reward, terminated, truncated, _, _ = step_episode(world, grid, ep, action,
+                                                           step_draw(world, rng))
         total += reward
-        left -= rescued
-        t += 1
-        if is_terminal(left, battery) or t >= max_steps:
-            grid, row, col = sample_layout(rng, n_rows, n_cols, n_obstacles, n_survivors,
-                                           n_chargers)
-            battery, left, t = max_battery, n_survivors, 0
+        if terminated or truncated:
+            reset_episode(world, rng, grid, ep)
             episodes += 1
     return episodes, total
 
 
 def _fast(cfg: EnvConfig, n_steps: int, seed: int) -> float:
-    args = (cfg.n_rows, cfg.n_cols, cfg.n_obstacles, cfg.n_survivors, cfg.n_chargers,
-            cfg.max_battery, cfg.step_limit, cfg.thesis, cfg.rewards)
-    fast_loop(np.random.default_rng(seed), 1000, *args)  # compile (or load the cache) first
+    world = make_world(cfg)
+    fast_loop(np.random.default_rng(seed), 1000, world)  # compile (or load the cache) first
     t0 = time.perf_counter()
-    fast_loop(np.random.default_rng(seed), n_steps, *args)
+    fast_loop(np.random.default_rng(seed), n_steps, world)
     return time.perf_counter() - t0
 
 
@@ -88,7 +85,8 @@ def main(argv=None) -> None:
         ("DisasterZoneEnv, unwrapped",
          a.steps, _gym_loop(gymnasium.make(dzenv.ENV_ID, **cfg.kwargs()).unwrapped,
                             a.steps, a.seed)),
-        ("compiled fast path (numba step_world loop)", fast_steps, _fast(cfg, fast_steps, a.seed)),
+        ("compiled fast path (numba loop of dzenv.episode)", fast_steps,
+         _fast(cfg, fast_steps, a.seed)),
     ]
     print(f"DisasterZone {cfg.n_rows}x{cfg.n_cols}, rules={cfg.rules}, random actions, "
           "reset on episode end")

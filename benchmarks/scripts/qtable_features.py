@@ -84,7 +84,7 @@ def main(argv=None) -> int:
                          "layouts and print the normalised return (0 random, 1 the best)")
     ap.add_argument("--eval-episodes", type=int, default=1000)
     ap.add_argument("--checkpoints", type=int, default=1)
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+    ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="NAME=VALUE",
                     help="a qtable parameter, e.g. alpha=0.05 (a literal, as benchmarks.run reads"
                          " --set)")
     args = ap.parse_args(argv)

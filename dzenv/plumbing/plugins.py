@@ -3,6 +3,7 @@ unknown name and for a plugin that fails to load."""
 
 from __future__ import annotations
 
+import difflib
 from importlib import metadata
 
 
@@ -34,8 +35,10 @@ def load_plugin(group: str, name: str, kind: str, base: type,
     names it in messages ("agent", "extractor"); ``unknown`` is the error for a missing name."""
     eps = _entry_points(group)
     if name not in eps:
+        close = difflib.get_close_matches(str(name), sorted(eps), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
         raise unknown(f"unknown {kind} {name!r}; allowed: "
-                      f"{', '.join(sorted(eps)) or 'none installed'}")
+                      f"{', '.join(sorted(eps)) or 'none installed'}{hint}")
     try:
         cls = eps[name].load()
     except Exception as exc:  # a plugin may fail in any way; name it and say why
