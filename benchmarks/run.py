@@ -19,9 +19,9 @@ examples:
   python -m benchmarks.run --agent all --extractor all --executor ray --ray-address auto
   python -m benchmarks.run --list
 
---set keys: env.KEY (size, n_obstacles, n_survivors, n_chargers, max_battery, max_steps,
-rules, layout), agents.AGENT.budget and agents.AGENT.PARAM, extractors.EXTRACTOR.PARAM,
-experience.KEY, validator.KEY, budget.episodes / budget.steps; one --set takes several.
+--set keys: env.KEY ({env_keys}), agents.AGENT.budget and agents.AGENT.PARAM,
+extractors.EXTRACTOR.PARAM, experience.KEY, validator.KEY, budget.episodes / budget.steps;
+one --set takes several.
 Values are literals (5000, 1_000_500, 1e6, 0.2, true, null, thesis, "[64, 64]"); a value
 must have its default's type (1e6 and 2.5e3 are integers, 1.5 is not).
 
@@ -29,9 +29,21 @@ A rerun with the same --out skips finished cells and retries failed ones. Bad in
 with status 2 and one line."""
 
 
+def _epilog() -> str:
+    import dataclasses
+    import textwrap
+
+    from dzenv.config import EnvConfig
+
+    keys = ", ".join(f.name for f in dataclasses.fields(EnvConfig) if f.init)
+    # The environment's fields, as EnvConfig declares them (slip and the rewards included).
+    head, _, tail = EPILOG.partition("--set keys:")
+    return head + "\n".join(textwrap.wrap("--set keys:" + tail.format(env_keys=keys), 88))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m benchmarks.run", epilog=EPILOG,
+        prog="python -m benchmarks.run", epilog=_epilog(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Train RL agents on DisasterZone, extract rules from each, validate the "
                     "rules and compare: one cell per (agent, extractor, seed), each agent "
