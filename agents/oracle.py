@@ -29,6 +29,7 @@ one plan serves a whole episode.
 from __future__ import annotations
 
 import math
+import os
 from collections import OrderedDict
 
 import numpy as np
@@ -78,6 +79,18 @@ def lexicographic_constants(max_steps: int, max_battery: int, battery_cap: int, 
     b = _power_of_ten_above(2 * width)
     a = _power_of_ten_above(2 * (b * n_survivors * max_steps + b))
     return a, b
+
+
+def plan_bytes(cfg) -> int:
+    """The memory one layout's plan takes: its values over (steps left, cell, rescued subset,
+    battery) and its transition tables (deterministic moves; slip triples the tables)."""
+    states = cfg.n_rows * cfg.n_cols * 2**cfg.n_survivors * (cfg.battery_cap + 1)
+    outcomes = 3 if cfg.slip > 0 else 1
+    return 8 * (cfg.max_steps + 1) * states + 21 * 4 * outcomes * states
+
+
+def machine_bytes() -> int:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
 @njit(cache=True)
@@ -310,6 +323,13 @@ class OracleAgent(Agent):
         if top >= _MAX_VALUE:
             raise ValueError(f"values up to {top:.3g} exceed the {_MAX_VALUE:.3g} that float64 "
                              "holds exactly enough; use smaller rewards or fewer max_steps")
+        need = plan_bytes(cfg)
+        if need > machine_bytes() / 2:
+            raise ValueError(
+                f"the oracle would need {need / 2**30:.1f} GiB per layout for a "
+                f"{cfg.n_rows}x{cfg.n_cols} grid with {cfg.n_survivors} survivors, battery "
+                f"{cfg.battery_cap} and {cfg.max_steps} steps (this machine has "
+                f"{machine_bytes() / 2**30:.0f} GiB); use agents.planner for such worlds")
         # Plans depend on the objective: a changed parameter starts a fresh cache.
         self._cache: OrderedDict[bytes, list[_Plan]] = OrderedDict()
         self._cache_bytes = 0

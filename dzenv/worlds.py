@@ -6,7 +6,12 @@ import) and a preset of the harness (``benchmarks/presets.toml``).
   nearest reachable survivor is exactly rescue-optimal there.
 - ``battery8``: 8x8, 12 obstacles, 6 survivors, 3 chargers, battery 14, 200 steps: a battery
   that binds, so the route order and when to charge matter (nearest-first rescues about 0.74,
-  the exact oracle about 0.98). Its reward is rescue-aligned (``ALIGNED``).
+  the exact oracle about 0.98). Its reward is rescue-aligned (``aligned``).
+- ``city16``: 16x16, 51 obstacles (a fifth of the cells, drawn at random), 12 survivors, 4
+  chargers, battery 24, 80 steps, rescue-aligned. The best tour needs a charger on 99% of
+  layouts, and the 80-step limit costs the best plan a rescue on 55% of them (1,000 held-out
+  layouts of seed 0). The exact oracle is out of reach here (its values alone would take
+  17 GB); ``agents.planner`` is exact for the rescue count and gives the bound.
 
 Each world has a slip variant (``slip=0.1``: ``...-Slip-v0``). The version in an id is bumped
 whenever the dynamics or rewards behind it change, as Gymnasium's convention asks.
@@ -30,9 +35,12 @@ WORLDS: dict[str, EnvConfig] = {
     "thesis": EnvConfig(),
     "battery8": EnvConfig(size=8, n_obstacles=12, n_survivors=6, n_chargers=3, max_battery=14,
                           max_steps=200, **aligned(14)),
+    "city16": EnvConfig(size=16, n_obstacles=51, n_survivors=12, n_chargers=4, max_battery=24,
+                        max_steps=80, **aligned(24)),
 }
 SLIP = 0.1
-IDS: dict[str, str] = {"thesis": "DisasterZone-v0", "battery8": "DisasterZone-Battery8x8-v0"}
+IDS: dict[str, str] = {"thesis": "DisasterZone-v0", "battery8": "DisasterZone-Battery8x8-v0",
+                       "city16": "DisasterZone-City16x16-v0"}
 
 
 def world(name: str, slip: bool = False) -> EnvConfig:

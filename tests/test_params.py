@@ -23,7 +23,7 @@ from dzenv.plumbing.params import (
 from extractors import available_extractors, make_extractor
 from extractors.base import extractor_class
 
-BUILTIN_AGENTS = ["dqn", "oracle", "ppo", "qtable", "random", "two-level"]
+BUILTIN_AGENTS = ["dqn", "nearest", "oracle", "planner", "ppo", "qtable", "random", "two-level"]
 BUILTIN_EXTRACTORS = ["kmeans", "kmeans-gen", "rer", "tree", "viper"]
 
 

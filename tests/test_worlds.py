@@ -26,3 +26,11 @@ def test_worlds_and_their_slip_variants():
     assert b.reward_flat_step == -16.0 and b.reward_rescue > 0
     with pytest.raises(ValueError, match="unknown world 'battery9'; allowed: thesis"):
         world("battery9")
+
+
+def test_the_oracle_refuses_the_city_up_front_with_the_memory_it_would_need():
+    from agents.oracle import OracleAgent, plan_bytes
+
+    assert plan_bytes(world("thesis")) < 5 * 2**20  # 4.6 MiB a layout, as measured
+    with pytest.raises(ValueError, match=r"would need 17\.\d GiB per layout .* agents.planner"):
+        OracleAgent(world("city16"))

@@ -1,7 +1,9 @@
 """Floor, nearest-first baseline and ceilings of every world of the ladder, on the same
 held-out layouts: random play, ``nearest`` (a shortest path to the nearest reachable survivor),
-and the exact oracle under both objectives (``rescue``: the ceiling; ``return``: the best a
-reward-maximising learner can do), with the oracle's seconds and plan memory per layout.
+``planner`` (exact for the rescue count on deterministic worlds, ``agents.planner``) with the
+upper bound it proves (``rescue_bounds``), and the exact oracle under both objectives
+(``rescue``: the ceiling; ``return``: the best a reward-maximising learner can do) where its
+plan fits in memory, with its seconds and plan memory per layout.
 
     python -m benchmarks.scripts.ladder_ceilings --episodes 100 --seed 0
 """
@@ -15,13 +17,29 @@ import time
 
 def measure(name: str, slip: bool, n: int, seed: int) -> dict:
     from agents.base import make_agent
-    from dzenv.evaluate import evaluate_agent
+    from agents.oracle import machine_bytes, plan_bytes
+    from agents.planner import rescue_bounds
+    from dzenv.env import DisasterZoneEnv
+    from dzenv.evaluate import eval_seed, evaluate_agent
     from dzenv.worlds import world
 
     cfg = world(name, slip=slip)
     row = {"world": name + ("-slip" if slip else ""), "episodes": n}
-    for agent in ("random", "nearest"):
+    for agent in ("random", "nearest", "planner"):
+        t = time.process_time()
         row[agent] = evaluate_agent(make_agent(agent, cfg, seed=seed), cfg, n, seed)["rescue_rate"]
+        row[f"{agent}_s"] = (time.process_time() - t) / n
+    env, planner, bound = DisasterZoneEnv(**cfg.kwargs()), make_agent("planner", cfg), 0.0
+    for i in range(n):
+        env.reset(seed=eval_seed(seed, i))
+        s = env.get_state()
+        b = rescue_bounds(cfg, s.grid, *s.agent_pos, planner=planner)
+        bound += b["exact"] / b["survivors"] / n
+    row["bound"] = bound
+    row["oracle_rescue"] = row["oracle_return"] = row["oracle_return_return"] = float("nan")
+    row["oracle_rescue_s"] = row["oracle_rescue_mb"] = float("nan")
+    if plan_bytes(cfg) > machine_bytes() / 2:
+        return row  # the oracle refuses: its plan would not fit
     for objective in ("rescue", "return"):
         oracle = make_agent("oracle", cfg, seed=seed, objective=objective)
         t = time.process_time()
@@ -51,14 +69,16 @@ def main(argv=None) -> int:
               "--episodes >= 1, --seed >= 0", file=sys.stderr)
         return 2
     print(f"held-out layouts of evaluation seed {args.seed}, {args.episodes} per world; rescue "
-          "rate; oracle CPU seconds and largest plan (MiB) per layout")
-    print("| world | random | nearest | oracle (return) | oracle (rescue): ceiling | "
-          "return-oracle return | s/layout (rescue) | plan MiB |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+          "rate; CPU seconds per layout; the oracle's largest plan (MiB); nan: the oracle's "
+          "plan would not fit in memory")
+    print("| world | random | nearest | planner (s) | bound | oracle (return) | "
+          "oracle (rescue): ceiling | return-oracle return | oracle s | plan MiB |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name in names:
         for slip in (False,) if args.no_slip else (False, True):
             r = measure(name, slip, args.episodes, args.seed)
             print(f"| {r['world']} | {r['random']:.4f} | {r['nearest']:.4f} | "
+                  f"{r['planner']:.4f} ({r['planner_s']:.3f}) | {r['bound']:.4f} | "
                   f"{r['oracle_return']:.4f} | {r['oracle_rescue']:.4f} | "
                   f"{r['oracle_return_return']:.1f} | {r['oracle_rescue_s']:.2f} | "
                   f"{r['oracle_rescue_mb']:.1f} |", flush=True)
