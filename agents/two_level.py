@@ -17,10 +17,17 @@ Q-values before the update. Action choice:
   R(a) as above (0 for actions no rule backs).
 
 Layouts and exploration come from the agent's ``rng`` (so with ``p_rules = 0`` the Q-table is
-bit for bit plain ``qtable``'s); the top level's draws come from a second generator seeded from
-the agent's seed, so that using the rules does not shift the layout stream. The learnt rules
-stay on the agent: ``agent.rer_`` (the ``RuleStore``, it continues on the next ``learn``) and
-``agent.rer_rules_`` (a ``RuleSet``, read by the ``rer`` extractor's online mode).
+bit for bit plain ``qtable``'s, ``zero_rows`` included); the top level's draws come from a
+second generator seeded from the agent's seed, so that using the rules does not shift the layout
+stream. The learnt rules stay on the agent: ``agent.rer_`` (the ``RuleStore``, it continues on
+the next ``learn``) and ``agent.rer_rules_`` (a ``RuleSet``, read by the ``rer`` extractor's
+online mode).
+
+The loop is compiled (``agents.two_level_fast``: ``qtable``'s hash table, the episode of
+``dzenv.episode`` and the rule store's indexed kernels in one numba function), about 5 us a
+step on the thesis preset whatever the store's size; ``agents.two_level_reference`` is the
+plain-Python loop it is tested against. ``learn(budget, trace=dzenv.episode.make_trace(n))``
+records the first n steps.
 """
 
 from __future__ import annotations
@@ -133,7 +140,7 @@ def learn_two_level(agent, budget: int, progress: bool = False,
             agent.rng, top_rng, hi - lo, world, learner, top, table, store,
             qfast.Curve(*(a[lo:hi] for a in out)),
             qfast.Rates(epsilon=float(agent._epsilon), alpha=float(agent._alpha)),
-            trace if lo == 0 else None)
+            trace)
         agent._epsilon, agent._alpha = rates
         agent._slots, agent._keys, agent._vals = table.slots, table.keys, table.vals
         agent._count, agent._shift = int(table.count), int(table.shift)

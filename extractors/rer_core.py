@@ -398,6 +398,9 @@ def _alloc(s, scan):
 
 
 # --- compiled kernels ---------------------------------------------------------------------
+# ``_observe`` and ``_match_into`` run once per step and are inlined into their callers: a call
+# that passes the store's two dozen arrays costs about a microsecond (measured in
+# ``agents.two_level_fast``'s loop, about a quarter of a step).
 
 @njit(cache=True)
 def _ig(pm_a, nm_a, pm_b, nm_b):
@@ -476,7 +479,7 @@ def _count_exact(s, i, x, positive, inc):
             _count(s.vpm, s.vnm, i, j, positive, inc)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _observe(s, x, a, positive):
     """One step (x, a, positive): statistics, extraction, then refinement of the matched rules.
 
@@ -770,7 +773,7 @@ def _match(s, x):
     return hit, best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _match_into(s, x, hit, best):
     """``_match`` into the caller's arrays (zeroed here): compiled loops keep theirs."""
     for a in range(N_ACTIONS):
