@@ -23,10 +23,12 @@ from agents import qtable_fast as fast
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from agents.tabular import rate_constraints
 from dzenv.batch import StateBatch
+from dzenv.concepts import KEY_NAMES, KEY_VOCABULARY, key_vector, key_vector_batch
 from dzenv.episode import make_world
 from dzenv.evaluate import EVAL_SEED_BASE
 from dzenv.features import (
     FEATURE_NAMES,
+    FEATURES,
     code_space,
     feature_code,
     feature_codes,
@@ -94,7 +96,7 @@ class QTableAgent(Agent):
 
     name = "qtable"
     budget_unit = "episodes"
-    constraints = {"view": OneOf(*VIEWS), "key_features": AutoOr(Names(FEATURE_NAMES)),
+    constraints = {"view": OneOf(*VIEWS), "key_features": AutoOr(Names(KEY_NAMES)),
                    "faithful": OneOf(*FAITHFUL_MODES),
                    "zero_rows": OneOf(True, False), **rate_constraints(none_ok=True)}
     view: str = "auto"
@@ -130,11 +132,15 @@ class QTableAgent(Agent):
             raise ValueError("key_features chooses the feature view's key; the view here is "
                              f"{self.key_view!r} (set view='features', or leave key_features "
                              "'auto')")
-        self.radix = feature_radix(KEY_FEATURES if self.key_features == "auto"
-                                   else self.key_features)
+        names = KEY_FEATURES if self.key_features == "auto" else self.key_features
+        # A key naming a concept (dzenv.concepts) codes the longer vector; one over the rules'
+        # vocabulary alone keeps its codes, so tables saved before concepts existed still load.
+        self.with_concepts = names is not None and any(n not in FEATURE_NAMES for n in names)
+        self.vocabulary = KEY_VOCABULARY if self.with_concepts else FEATURES
+        self.radix = feature_radix(names, self.vocabulary)
         if self.key_view == "features":
             self.n_battery = 1
-            self.key_space = code_space(self.radix)
+            self.key_space = code_space(self.radix, self.vocabulary)
         else:
             self.n_battery = 1 if self.is_faithful else cfg.battery_cap + 1
             self.key_space = key_space_size(cfg.n_rows, cfg.n_cols, self.n_battery)
@@ -173,8 +179,9 @@ class QTableAgent(Agent):
         grid = np.ascontiguousarray(grid, dtype=np.int8)
         battery = min(max(int(battery), 0), self.env_config.battery_cap)
         if self.key_view == "features":
-            return int(feature_code(symbolic_features(grid, int(row), int(col), battery,
-                                                      self.env_config.max_battery), self.radix))
+            vector = key_vector if self.with_concepts else symbolic_features
+            return int(feature_code(vector(grid, int(row), int(col), battery,
+                                           self.env_config.max_battery), self.radix))
         return int(pack_key(grid, int(row), int(col), battery, self.n_battery))
 
     def table_keys(self) -> np.ndarray:
@@ -214,10 +221,9 @@ class QTableAgent(Agent):
         b = np.clip(states.known_batteries(self.env_config.max_battery), 0,
                     self.env_config.battery_cap)
         if self.key_view == "features":
-            return feature_codes(symbolic_features_batch(states.grids, states.rows,
-                                                         states.cols, b,
-                                                         self.env_config.max_battery),
-                                 self.radix)
+            vectors = key_vector_batch if self.with_concepts else symbolic_features_batch
+            return feature_codes(vectors(states.grids, states.rows, states.cols, b,
+                                         self.env_config.max_battery), self.radix)
         return pack_keys(states.grids, states.rows, states.cols, b, self.n_battery)
 
     def action_values(self, states: StateBatch) -> np.ndarray:

@@ -30,6 +30,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from dzenv.concepts import key_vector
 from dzenv.episode import (
     EP_BATTERY,
     EP_COL,
@@ -44,7 +45,7 @@ from dzenv.episode import (
     step_draw,
     step_episode,
 )
-from dzenv.features import feature_code, symbolic_features
+from dzenv.features import N_FEATURES, feature_code, symbolic_features
 from dzenv.keys import pack_key
 from dzenv.world import SURVIVOR
 
@@ -149,8 +150,13 @@ def _max4(vals, idx):
 def _state_key(world, learner, grid_code, row, col, battery, grid):
     n_cols = grid.shape[1]
     if learner.key_view == VIEW_FEATURES:
-        return feature_code(symbolic_features(grid, row, col, min(battery, world.battery_cap),
-                                              world.max_battery), learner.radix)
+        b = min(battery, world.battery_cap)
+        # A radix longer than the rules' vocabulary keys on concepts too (dzenv.concepts).
+        if learner.radix.size > N_FEATURES:
+            return feature_code(key_vector(grid, row, col, b, world.max_battery),
+                                learner.radix)
+        return feature_code(symbolic_features(grid, row, col, b, world.max_battery),
+                            learner.radix)
     b = 0 if learner.n_battery == 1 else min(battery, world.battery_cap)
     return (grid_code * grid.size + row * n_cols + col) * learner.n_battery + b
 
@@ -179,6 +185,8 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
     gamma = learner.gamma
     epsilon, alpha = rates[0], rates[1]
     n_done = episode[_EP]
+    # A call per step costs a third of the loop's time (measured): make it only when recording.
+    tracing = trace.actions.size > 0
     while n_done < n_episodes:
         if episode[_ACTIVE]:
             grid_code, key, idx = episode[_GRID_CODE], episode[_KEY], episode[_IDX]
@@ -209,7 +217,8 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
                 action = _argmax4(vals, idx)
             reward, terminated, truncated, hit, rescued = step_episode(
                 world, grid, ep, action, step_draw(world, rng))
-            record_step(trace, ep, action, reward, terminated, truncated, hit, rescued)
+            if tracing:
+                record_step(trace, ep, action, reward, terminated, truncated, hit, rescued)
             row, col = ep[EP_ROW], ep[EP_COL]
             if rescued:
                 grid_code -= np.int64(SURVIVOR) << np.int64(2 * (row * n_cols + col))

@@ -44,6 +44,7 @@ from agents.base import CURVE_COLUMNS, AgentFileError
 from agents.qtable import _CHUNK, _FEATURE_RESERVE, QTableAgent
 from agents.two_level_fast import Top
 from dzenv.episode import Trace, make_world
+from dzenv.features import FEATURE_NAMES
 from dzenv.plumbing.files import atomic_write
 from dzenv.plumbing.params import OneOf, Real, declared
 from extractors.formats import RuleFormatError, read_rules_json, to_json
@@ -77,6 +78,14 @@ class TwoLevelAgent(QTableAgent, RERThresholds):
     w_bottom: float = 0.5      # weighted: weight of the scaled Q-values
     w_rules: float = 0.5       # weighted: weight of the rules' success ratios
     order: str = "ratio"
+
+    def _validate(self) -> None:
+        super()._validate()
+        if self.with_concepts:
+            # The compiled loop codes the rules' vocabulary, which RER's conditions are over.
+            raise ValueError("two-level keys its table on the rules' vocabulary "
+                             f"({', '.join(FEATURE_NAMES)}); key_features names a concept "
+                             "(dzenv.concepts), which qtable alone supports")
 
     def learn(self, budget: int, progress: bool = False,
               trace: Trace | None = None) -> pd.DataFrame:

@@ -143,6 +143,8 @@ def _run(rng, top_rng, n_episodes, world, learner, top, slots, keys, vals, qmeta
     rule_hit = np.zeros(N_ACTIONS, dtype=np.bool_)
     rule_ratio = np.zeros(N_ACTIONS)
     n_done = episode[_EP]
+    # A call per step costs a third of the loop's time (measured): make it only when recording.
+    tracing = trace.actions.size > 0
     while n_done < n_episodes:
         if episode[_ACTIVE]:
             grid_code, key, idx = episode[_GRID_CODE], episode[_KEY], episode[_IDX]
@@ -182,7 +184,8 @@ def _run(rng, top_rng, n_episodes, world, learner, top, slots, keys, vals, qmeta
                 grid_code -= np.int64(SURVIVOR) << np.int64(2 * (row * n_cols + col))
             total += reward
             n_steps += 1
-            record_step(trace, ep, action, reward, terminated, truncated, hit, rescued)
+            if tracing:
+                record_step(trace, ep, action, reward, terminated, truncated, hit, rescued)
             x2 = symbolic_features(grid, row, col, battery, world.max_battery)
             key2 = _key(world, learner, grid_code, row, col, battery, n_cols, n_cells, x2)
             idx2 = find(slots, keys, key2, shift)

@@ -189,8 +189,12 @@ def resolve(preset_name: str, overrides: list[str], agent_names: list[str],
     from extractors.experience import ExperienceSettings
     from extractors.validator import RuleValidator
 
-    raw = apply_overrides(get_preset(preset_name, presets_path), overrides)
-    env = check_section("env", _no_limit(raw.get("env", {})), env_defaults())
+    raw = get_preset(preset_name, presets_path)
+    if any(parse_override(item)[0] == ("env", "world") for item in overrides):
+        # --set env.world=NAME plays that world, not the preset's with some of its keys.
+        raw["env"] = {}
+    raw = apply_overrides(raw, overrides)
+    env = check_section("env", _no_limit(_named_world(raw.get("env", {}))), env_defaults())
     try:
         EnvConfig(**env)
     except ValueError as exc:
@@ -290,6 +294,21 @@ def check_memory(cfg, experience: dict, validator: dict) -> None:
                 f"{cfg.n_rows}x{cfg.n_cols} grid may hold {need / 2**30:,.1f} GiB of states "
                 f"(limit {MAX_STATE_BYTES / 2**30:.0f} GiB); lower {section}.n_*episodes, "
                 f"env.max_steps or {section}.max_episode_steps")
+
+
+def _named_world(env: dict) -> dict:
+    """``env.world = NAME`` expands to that world's settings (``dzenv.worlds``), under the
+    section's other keys: a preset names its world once and never copies its numbers."""
+    if "world" not in env:
+        return env
+    from dzenv.worlds import WORLDS
+
+    rest = dict(env)
+    name = rest.pop("world")
+    if name not in WORLDS:
+        raise HarnessError(f"env.world: unknown world {name!r}; allowed: {', '.join(WORLDS)}"
+                           f"{did_you_mean(name, WORLDS)}")
+    return {**WORLDS[name].kwargs(), **rest}
 
 
 def _no_limit(env: dict) -> dict:

@@ -34,8 +34,11 @@ def _epilog() -> str:
     import textwrap
 
     from dzenv.config import EnvConfig
+    from dzenv.worlds import WORLDS
 
-    keys = ", ".join(f.name for f in dataclasses.fields(EnvConfig) if f.init)
+    keys = (f"world ({' | '.join(WORLDS)}: a named world's settings, under the other env "
+            "keys; under --set it replaces the preset's world), ") \
+        + ", ".join(f.name for f in dataclasses.fields(EnvConfig) if f.init)
     # The environment's fields, as EnvConfig declares them (slip and the rewards included).
     head, _, tail = EPILOG.partition("--set keys:")
     return head + "\n".join(textwrap.wrap("--set keys:" + tail.format(env_keys=keys), 88))

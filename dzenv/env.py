@@ -17,9 +17,10 @@ from dzenv.episode import (
     EP_SIZE,
     EP_STEPS,
     make_world,
+    pack_world,
     reset_episode,
     start_episode,
-    step_episode,
+    step_packed,
 )
 from dzenv.layout import format_grid
 from dzenv.render import render_rgb
@@ -212,6 +213,7 @@ class DisasterZoneEnv(gym.Env):
         self.render_mode = render_mode
         cfg = self.config
         self._world = make_world(cfg)
+        self._packed = pack_world(self._world)
         self._draws = bool(needs_draw(self._world))
         self.observation_space = spaces.Dict(
             {
@@ -282,8 +284,8 @@ class DisasterZoneEnv(gym.Env):
         if not self.action_space.contains(action):
             raise ValueError(f"action must be 0 Up, 1 Down, 2 Left or 3 Right; got {action!r}")
         u = self.np_random.random() if self._draws else 0.0
-        reward, terminated, truncated, hit, rescued = step_episode(
-            self._world, self._grid, self._ep, int(action), u)
+        reward, terminated, truncated, hit, rescued = step_packed(
+            self._packed, self._grid, self._ep, int(action), u)
         return (self._obs(), float(reward), bool(terminated), bool(truncated),
                 self._info(hit, rescued))
 

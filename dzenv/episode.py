@@ -83,12 +83,12 @@ def reset_episode(world, rng, grid, ep):
         start_episode(world, grid, ep, row, col)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def truncated_at(world, steps):
     return world.step_limit != NO_STEP_LIMIT and steps >= world.step_limit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def step_draw(world, rng):
     """The uniform number a step of ``world`` draws from ``rng`` (0.0, drawing nothing, where
     the moves are deterministic). Python callers draw it themselves (``needs_draw``): a
@@ -96,7 +96,7 @@ def step_draw(world, rng):
     return rng.random() if needs_draw(world) else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def step_episode(world, grid, ep, action, u):
     """One step of the chosen ``action``: ``(reward, terminated, truncated, hit, rescued)``.
     ``u`` is the step's uniform draw (``step_draw``), which the transition model
@@ -115,6 +115,27 @@ def step_episode(world, grid, ep, action, u):
         # ``reward_flat_step``.
         reward += world.reward_flat_step * max(world.step_limit - ep[EP_STEPS], 0)
     return reward, terminated, truncated_at(world, ep[EP_STEPS]), hit, rescued
+
+
+# --- the Gymnasium environment's entry: one step called from Python ---------------------------
+# numba unboxes a ``World`` (15 fields, an array and a tuple among them) in about 3 us a call,
+# four times the step itself; the same constants packed in one float array cost well under
+# 1 us. Python callers stepping one world at a time pack it once (``pack_world``).
+
+def pack_world(world: World) -> np.ndarray:
+    """The constants ``step_episode`` reads, as the float64 array ``step_packed`` takes."""
+    return np.array([world.slip, world.max_battery, world.battery_cap, float(world.thesis),
+                     *world.rewards, world.step_limit, world.reward_flat_step])
+
+
+@njit(cache=True)
+def step_packed(packed, grid, ep, action, u):
+    """``step_episode`` on the constants of ``pack_world`` (the fields it does not read are
+    blanks)."""
+    world = World(grid, 0, 0, False, 0, 0, 0, False, np.int64(packed[1]), np.int64(packed[2]),
+                  packed[3] != 0.0, (packed[4], packed[5], packed[6]), np.int64(packed[7]),
+                  packed[0], packed[8])
+    return step_episode(world, grid, ep, action, u)
 
 
 # --- a record of the steps a compiled loop plays, for tests that replay them elsewhere ---

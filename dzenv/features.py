@@ -28,6 +28,9 @@ BATTERY_LABELS = ("critical", "low", "medium", "high")
 class Feature:
     name: str
     values: tuple[str, ...]
+    # Computed by a search around obstacles (a planner), not read off the agent's surroundings:
+    # a rule or key that follows it copies that search.
+    planned: bool = False
 
 
 FEATURES = (
@@ -39,8 +42,8 @@ FEATURES = (
     Feature("survivor", DIRECTION_LABELS),
     Feature("charger", DIRECTION_LABELS),
     Feature("battery", BATTERY_LABELS),
-    Feature("survivor_path", DIRECTION_LABELS),
-    Feature("charger_path", DIRECTION_LABELS),
+    Feature("survivor_path", DIRECTION_LABELS, planned=True),
+    Feature("charger_path", DIRECTION_LABELS, planned=True),
 )
 FEATURE_NAMES = tuple(f.name for f in FEATURES)
 N_FEATURES = len(FEATURES)
@@ -152,28 +155,30 @@ FEATURE_SIZES = np.array([len(f.values) for f in FEATURES], dtype=np.int64)
 _RADIX = np.concatenate([[1], np.cumprod(FEATURE_SIZES)[:-1]])
 
 
-def feature_radix(names=None) -> np.ndarray:
+def feature_radix(names=None, vocabulary=FEATURES) -> np.ndarray:
     """Mixed-radix weights of the code over the features ``names`` (all when None), in
-    ``FEATURES`` order; a feature left out weighs 0, so states that differ only there share
-    a code. A ``ValueError`` names an unknown or repeated feature."""
-    if names is None:
-        return _RADIX.copy()
-    names = list(names)
+    ``vocabulary`` order (``dzenv.concepts.KEY_VOCABULARY`` for keys with concepts); a feature
+    left out weighs 0, so states that differ only there share a code. A ``ValueError`` names
+    an unknown or repeated feature."""
+    sizes = np.array([len(f.values) for f in vocabulary], dtype=np.int64)
+    allowed = [f.name for f in vocabulary]
+    names = allowed if names is None else list(names)
     if not names:
         raise ValueError("key features must not be empty")
-    unknown = [n for n in names if n not in FEATURE_NAMES]
+    unknown = [n for n in names if n not in allowed]
     repeated = [n for n in names if names.count(n) > 1]
     if unknown or repeated:
-        raise ValueError(f"key features must be distinct names among {', '.join(FEATURE_NAMES)}"
+        raise ValueError(f"key features must be distinct names among {', '.join(allowed)}"
                          f"; got {(unknown or repeated)[0]!r}")
-    keep = np.array([f.name in names for f in FEATURES])
-    radix = np.concatenate([[1], np.cumprod(np.where(keep, FEATURE_SIZES, 1))[:-1]])
+    keep = np.array([f.name in names for f in vocabulary])
+    radix = np.concatenate([[1], np.cumprod(np.where(keep, sizes, 1))[:-1]])
     return np.where(keep, radix, 0).astype(np.int64)
 
 
-def code_space(radix: np.ndarray) -> int:
-    """How many codes a ``feature_radix`` spans."""
-    return int(np.prod(np.where(np.asarray(radix) > 0, FEATURE_SIZES, 1)))
+def code_space(radix: np.ndarray, vocabulary=FEATURES) -> int:
+    """How many codes a ``feature_radix`` over ``vocabulary`` spans."""
+    sizes = np.array([len(f.values) for f in vocabulary], dtype=np.int64)
+    return int(np.prod(np.where(np.asarray(radix) > 0, sizes, 1)))
 
 
 @njit(cache=True)

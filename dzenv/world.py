@@ -61,14 +61,14 @@ def move_outcomes(world, action, dirs, probs):
     return 3
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def needs_draw(world):
     """Whether a step draws a uniform number. Deterministic moves draw nothing, so the random
     streams of layouts and exploration stay what they are without the variant."""
     return world.slip > 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def direction_of(world, action, u):
     """The direction a chosen ``action`` moves, given the step's uniform draw ``u`` in [0, 1)
     (ignored without a draw): the inverse of ``move_outcomes``'s distribution."""
@@ -115,7 +115,7 @@ def step_world(grid, row, col, battery, action, max_battery, thesis, rewards):
     return trow, tcol, battery, reward, hit, rescued
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def is_terminal(survivors_left, battery):
     return survivors_left == 0 or battery <= 0
 

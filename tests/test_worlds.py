@@ -34,3 +34,34 @@ def test_the_oracle_refuses_the_city_up_front_with_the_memory_it_would_need():
     assert plan_bytes(world("thesis")) < 5 * 2**20  # 4.6 MiB a layout, as measured
     with pytest.raises(ValueError, match=r"would need 17\.\d GiB per layout .* agents.planner"):
         OracleAgent(world("city16"))
+
+
+def test_presets_name_their_world_once():
+    from benchmarks.config import HarnessError, resolve
+
+    b8 = resolve("battery8", [], ["qtable"], ["tree"])
+    assert b8.env == world("battery8").kwargs()
+    assert resolve("battery8-slip", [], ["nearest"], ["tree"]).env["slip"] == SLIP
+    # env.world under --set, with keys beside it overriding the world's
+    city = resolve("tiny", ["env.world=city16", "env.max_steps=40"], ["random"], ["tree"])
+    assert city.env == {**world("city16").kwargs(), "max_steps": 40}
+    with pytest.raises(HarnessError, match=r"env.world: unknown world 'batery8'; allowed: "
+                                           r"thesis, battery8, city16; did you mean 'battery8'"):
+        resolve("tiny", ["env.world=batery8"], ["random"], ["tree"])
+
+
+def test_a_battery8_smoke_study_runs_whole(tmp_path):
+    import json
+
+    from benchmarks.run import main
+
+    out = tmp_path / "study"
+    assert main(["--preset", "battery8-tiny", "--agent", "qtable", "nearest", "--extractor",
+                 "tree", "--seeds", "0", "--quiet", "--out", str(out)]) == 0
+    for agent in ("qtable", "nearest"):
+        metrics = json.loads((out / f"cells/battery8-tiny/{agent}/tree/seed0/metrics.json")
+                             .read_text())
+        assert metrics["status"] == "ok" and 0 <= metrics["agent_eval_rescue_rate"] <= 1
+    config = json.loads((out / "cells/battery8-tiny/qtable/tree/seed0/config.json").read_text())
+    assert config["settings"]["env"]["size"] == 8
+    assert config["settings"]["agent"]["params"]["key_features"][0] == "affordable_path"

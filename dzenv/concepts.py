@@ -1,0 +1,168 @@
+"""Concepts: features beyond the rules' vocabulary (``dzenv.features``) that a tabular key may
+use where the battery binds (the battery-bound 8x8 of ``dzenv.worlds``).
+
+Each is marked *planned* (computed by a search around obstacles, so a policy keyed on it
+copies that search) or *perceived* (read off the agent's cell, its neighbours or its own
+gauges):
+
+- ``affordable_path`` (planned): the first move of a shortest path to the nearest survivor
+  (breadth-first order, as ``survivor_path``) that the battery affords: the path to it plus,
+  from it, either the path to its nearest charger or the nearest-neighbour chain through every
+  other survivor reachable from it (then no charge is needed). ``none`` when no survivor is
+  affordable: the agent must charge first, or cannot finish.
+- ``full`` (perceived): the battery is at ``max_battery``.
+- ``bump`` (perceived): the first direction (Up, Down, Left, Right) whose neighbour is the
+  border or an obstacle, ``none`` if every neighbour is open; moving there stays put, which on
+  a charger is how the agent charges.
+
+``key_vector`` returns ``dzenv.features.symbolic_features`` followed by these, the vector a
+feature-keyed Q-table codes (``agents.qtable``'s ``key_features`` names any of them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from dzenv.features import (
+    DIRECTION_LABELS,
+    FEATURES,
+    N_FEATURES,
+    Feature,
+    symbolic_features,
+)
+from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
+
+CONCEPTS = (
+    Feature("affordable_path", DIRECTION_LABELS, planned=True),
+    Feature("full", ("no", "yes")),
+    Feature("bump", ("none", "up", "down", "left", "right")),
+)
+N_CONCEPTS = len(CONCEPTS)
+# What a feature-keyed table may key on: the rules' vocabulary, then the concepts.
+KEY_VOCABULARY = FEATURES + CONCEPTS
+KEY_NAMES = tuple(f.name for f in KEY_VOCABULARY)
+_FAR = 1 << 30
+
+
+@njit(cache=True)
+def _bfs(grid, sources, n_sources, dist, first, queue):
+    """Breadth-first distances from ``sources`` (cell indices) around obstacles, neighbours
+    tried Up, Down, Left, Right; ``first[cell]`` is the first move (0-3) from a single source,
+    -1 at the source. Returns how many cells were reached, in order, in ``queue``."""
+    n_rows, n_cols = grid.shape
+    dist[:] = _FAR
+    for i in range(n_sources):
+        dist[sources[i]] = 0
+        first[sources[i]] = -1
+        queue[i] = sources[i]
+    head, tail = 0, n_sources
+    while head < tail:
+        cell = queue[head]
+        head += 1
+        r, c = cell // n_cols, cell % n_cols
+        for a in range(4):
+            r2 = r + (-1 if a == 0 else (1 if a == 1 else 0))
+            c2 = c + (-1 if a == 2 else (1 if a == 3 else 0))
+            if r2 < 0 or r2 >= n_rows or c2 < 0 or c2 >= n_cols:
+                continue
+            nxt = r2 * n_cols + c2
+            if dist[nxt] < _FAR or grid[r2, c2] == OBSTACLE:
+                continue
+            dist[nxt] = dist[cell] + 1
+            first[nxt] = a if first[cell] < 0 else first[cell]
+            queue[tail] = nxt
+            tail += 1
+    return tail
+
+
+@njit(cache=True)
+def _chain_length(pair, start, used):
+    """The nearest-neighbour chain from survivor ``start`` through every survivor reachable
+    from it (``pair``: their path lengths, ``_FAR`` unreachable)."""
+    k = pair.shape[0]
+    used[:] = False
+    used[start] = True
+    cur, total = start, 0
+    while True:
+        best, nxt = _FAR, -1
+        for j in range(k):
+            if not used[j] and pair[cur, j] < best:
+                best, nxt = pair[cur, j], j
+        if nxt < 0:
+            return total
+        used[nxt] = True
+        total += best
+        cur = nxt
+
+
+@njit(cache=True)
+def concept_features(grid, row, col, battery, max_battery):
+    """``int64[N_CONCEPTS]``, in ``CONCEPTS`` order (the values' indices)."""
+    n_rows, n_cols = grid.shape
+    n = n_rows * n_cols
+    out = np.zeros(N_CONCEPTS, dtype=np.int64)
+    out[1] = 1 if battery >= max_battery else 0
+    for a in range(4):
+        r2 = row + (-1 if a == 0 else (1 if a == 1 else 0))
+        c2 = col + (-1 if a == 2 else (1 if a == 3 else 0))
+        if r2 < 0 or r2 >= n_rows or c2 < 0 or c2 >= n_cols or grid[r2, c2] == OBSTACLE:
+            out[2] = 1 + a
+            break
+    dist = np.empty(n, dtype=np.int64)
+    first = np.empty(n, dtype=np.int64)
+    queue = np.empty(n, dtype=np.int64)
+    sources = np.empty(n, dtype=np.int64)
+    survivors = np.empty(n, dtype=np.int64)
+    k, m = 0, 0
+    for i in range(n):
+        v = grid[i // n_cols, i % n_cols]
+        if v == SURVIVOR:
+            survivors[k] = i
+            k += 1
+        elif v == CHARGER:
+            sources[m] = i
+            m += 1
+    if k == 0:
+        return out
+    to_charger = np.empty(n, dtype=np.int64)
+    _bfs(grid, sources, m, to_charger, first, queue)
+    pair = np.empty((k, k), dtype=np.int64)
+    for i in range(k):
+        sources[0] = survivors[i]
+        _bfs(grid, sources, 1, dist, first, queue)
+        for j in range(k):
+            pair[i, j] = dist[survivors[j]]
+    sources[0] = row * n_cols + col
+    reached = _bfs(grid, sources, 1, dist, first, queue)
+    used = np.empty(k, dtype=np.bool_)
+    for q in range(reached):
+        cell = queue[q]
+        if grid[cell // n_cols, cell % n_cols] != SURVIVOR:
+            continue
+        i = 0
+        while survivors[i] != cell:
+            i += 1
+        after = min(to_charger[cell], _chain_length(pair, i, used))
+        if battery >= dist[cell] + after:
+            out[0] = 2 + first[cell]
+            break
+    return out
+
+
+@njit(cache=True)
+def key_vector(grid, row, col, battery, max_battery):
+    """``symbolic_features`` then ``concept_features``: ``int64[len(KEY_VOCABULARY)]``."""
+    out = np.empty(N_FEATURES + N_CONCEPTS, dtype=np.int64)
+    out[:N_FEATURES] = symbolic_features(grid, row, col, battery, max_battery)
+    out[N_FEATURES:] = concept_features(grid, row, col, battery, max_battery)
+    return out
+
+
+@njit(cache=True)
+def key_vector_batch(grids, rows, cols, batteries, max_battery):
+    n = grids.shape[0]
+    out = np.empty((n, N_FEATURES + N_CONCEPTS), dtype=np.int64)
+    for i in range(n):
+        out[i] = key_vector(grids[i], rows[i], cols[i], batteries[i], max_battery)
+    return out

@@ -1,0 +1,158 @@
+"""The concepts of ``dzenv.concepts`` against a plain-Python search written from their
+definitions, on random layouts (hypothesis), and the Q-table keyed on them."""
+
+from collections import deque
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dzenv.concepts import CONCEPTS, KEY_VOCABULARY, concept_features, key_vector
+from dzenv.features import DIRECTION_LABELS, FEATURES, symbolic_features
+from dzenv.world import CHARGER, OBSTACLE, SURVIVOR, sample_layout
+
+MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
+
+
+def distances(grid, start):
+    """Path lengths from ``start`` around obstacles, and the first move (Up, Down, Left, Right
+    tried in that order) of the first shortest path found to each cell."""
+    n_rows, n_cols = grid.shape
+    dist, first = {start: 0}, {start: None}
+    queue = deque([start])
+    while queue:
+        r, c = queue.popleft()
+        for a, (dr, dc) in enumerate(MOVES):
+            nxt = (r + dr, c + dc)
+            if not (0 <= nxt[0] < n_rows and 0 <= nxt[1] < n_cols) or nxt in dist \
+                    or grid[nxt] == OBSTACLE:
+                continue
+            dist[nxt] = dist[(r, c)] + 1
+            first[nxt] = a if first[(r, c)] is None else first[(r, c)]
+            queue.append(nxt)
+    order = sorted(dist, key=lambda cell: (dist[cell], list(dist).index(cell)))
+    return dist, first, order
+
+
+def reference(grid, row, col, battery, max_battery):
+    n_rows, n_cols = grid.shape
+    survivors = [tuple(p) for p in np.argwhere(grid == SURVIVOR)]
+    chargers = [tuple(p) for p in np.argwhere(grid == CHARGER)]
+    far = float("inf")
+
+    def to_charger(cell):
+        dist = distances(grid, cell)[0]
+        return min((dist[c] for c in chargers if c in dist), default=far)
+
+    def chain(cell):
+        left, cur, total = [s for s in survivors if s != cell], cell, 0
+        while True:
+            dist = distances(grid, cur)[0]
+            reach = [s for s in left if s in dist]
+            if not reach:
+                return total
+            nxt = min(reach, key=lambda s: (dist[s], survivors.index(s)))
+            total += dist[nxt]
+            left.remove(nxt)
+            cur = nxt
+
+    dist, first, order = distances(grid, (row, col))
+    affordable = 0
+    for cell in order:
+        if grid[cell] == SURVIVOR and battery >= dist[cell] + min(to_charger(cell), chain(cell)):
+            affordable = 2 + first[cell]
+            break
+    bump = 0
+    for a, (dr, dc) in enumerate(MOVES):
+        r, c = row + dr, col + dc
+        if not (0 <= r < n_rows and 0 <= c < n_cols) or grid[r, c] == OBSTACLE:
+            bump = 1 + a
+            break
+    return [affordable, int(battery >= max_battery), bump]
+
+
+@st.composite
+def states(draw):
+    size = draw(st.integers(2, 7))
+    cells = size * size
+    n_survivors = draw(st.integers(1, max(1, cells // 4)))
+    n_obstacles = draw(st.integers(0, cells - 1 - n_survivors))
+    n_chargers = draw(st.integers(0, cells - 1 - n_survivors - n_obstacles))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    grid, row, col = sample_layout(rng, size, size, n_obstacles, n_survivors, n_chargers)
+    max_battery = draw(st.integers(1, 20))
+    return grid, int(row), int(col), draw(st.integers(0, max_battery)), max_battery
+
+
+@settings(max_examples=300, deadline=None)
+@given(states())
+def test_concepts_match_their_definitions(state):
+    grid, row, col, battery, max_battery = state
+    got = concept_features(grid, row, col, battery, max_battery).tolist()
+    assert got == reference(grid, row, col, battery, max_battery)
+    vector = key_vector(grid, row, col, battery, max_battery)
+    assert vector[:len(FEATURES)].tolist() == symbolic_features(
+        grid, row, col, battery, max_battery).tolist()
+    assert len(vector) == len(KEY_VOCABULARY)
+
+
+def test_affordable_path_by_hand():
+    from dzenv.layout import parse_map
+
+    grid, (row, col) = parse_map("""
+        C S . A S .
+        X X X X X X
+        . . . . . S""")
+    first = DIRECTION_LABELS.index
+    # Right survivor: 1 step, then the chain to the left one (3) beats its charger (4): 4.
+    # Left survivor: 2 steps, then its charger (1): 3. The walled-off one never counts.
+    assert concept_features(grid, row, col, 4, 10)[0] == first("right")
+    assert concept_features(grid, row, col, 3, 10)[0] == first("left")
+    assert concept_features(grid, row, col, 2, 10)[0] == first("none")
+    grid[0, 4] = 0  # the left one is the last reachable: 2 steps and nothing after
+    assert concept_features(grid, row, col, 2, 10)[0] == first("left")
+    assert concept_features(grid, row, col, 1, 10)[0] == first("none")
+    assert concept_features(grid, row, col, 10, 10)[1:].tolist() == [1, 1]  # full; Up is the border
+
+
+def test_planned_features_are_marked():
+    planned = {f.name for f in KEY_VOCABULARY if f.planned}
+    assert planned == {"survivor_path", "charger_path", "affordable_path"}
+    assert [f.name for f in CONCEPTS] == ["affordable_path", "full", "bump"]
+
+
+def test_qtable_on_concepts_keys_states_and_round_trips(tmp_path):
+    from agents.base import load_agent
+    from agents.qtable import QTableAgent
+    from dzenv.batch import StateBatch
+    from dzenv.config import EnvConfig
+
+    cfg = EnvConfig(size=4, n_obstacles=3, n_survivors=3, n_chargers=1, max_battery=10,
+                    max_steps=40)
+    names = ["affordable_path", "charger_path", "full", "bump"]
+    agents = [QTableAgent(cfg, seed=3, key_features=names) for _ in range(2)]
+    for a in agents:
+        a.learn(300)
+    assert np.array_equal(agents[0].table_q_values(), agents[1].table_q_values())
+    a = agents[0]
+    assert a.key_space == 6 * 6 * 2 * 5 and 0 < a.n_states <= a.key_space
+    rng = np.random.default_rng(0)
+    layouts = [sample_layout(rng, 4, 4, 3, 3, 1) for _ in range(200)]
+    states = StateBatch(np.array([g for g, _, _ in layouts]), [r for _, r, _ in layouts],
+                        [c for _, _, c in layouts], rng.integers(0, 11, 200))
+    keys = a.state_keys(states)
+    one = [a.key_of(states.grids[i], states.rows[i], states.cols[i], states.batteries[i])
+           for i in range(len(states))]
+    assert keys.tolist() == one
+    a.save(tmp_path / "agent")
+    back = load_agent(tmp_path / "agent")
+    assert np.array_equal(back.action_values(states), a.action_values(states))
+
+
+def test_two_level_refuses_a_concept_key():
+    from agents.two_level import TwoLevelAgent
+    from dzenv.config import EnvConfig
+
+    with pytest.raises(ValueError, match="two-level keys its table on the rules' vocabulary"):
+        TwoLevelAgent(EnvConfig(), key_features=["affordable_path", "bump"])
