@@ -85,7 +85,7 @@ class QTableAgent(Agent):
 
     - ``key_view`` ("state" | "features", the view resolved), ``is_faithful``, ``rates``;
       ``n_battery``: battery values in a state key (1 when the key holds no battery;
-      1 on the feature view); ``key_of(grid, row, col, battery)`` keys one state;
+      1 on the feature view); ``key_of(grid, row, col, battery, steps=0)`` keys one state;
     - ``table_keys()``, ``table_q_values()`` (same order), ``q_table_dict()`` (key -> Q-vector),
       all copies; ``visited_states()`` the keys as a ``StateBatch`` (battery -1 without one),
       None on the feature view (a code stands for many states; extractors roll out instead);
@@ -175,13 +175,16 @@ class QTableAgent(Agent):
     def n_states(self) -> int:
         return self._count
 
-    def key_of(self, grid, row, col, battery) -> int:
+    def key_of(self, grid, row, col, battery, steps: int = 0) -> int:
         grid = np.ascontiguousarray(grid, dtype=np.int8)
         battery = min(max(int(battery), 0), self.env_config.battery_cap)
         if self.key_view == "features":
-            vector = key_vector if self.with_concepts else symbolic_features
-            return int(feature_code(vector(grid, int(row), int(col), battery,
-                                           self.env_config.max_battery), self.radix))
+            cfg = self.env_config
+            vector = (key_vector(grid, int(row), int(col), battery, cfg.max_battery,
+                                 max(int(steps), 0), cfg.step_limit) if self.with_concepts
+                      else symbolic_features(grid, int(row), int(col), battery,
+                                             cfg.max_battery))
+            return int(feature_code(vector, self.radix))
         return int(pack_key(grid, int(row), int(col), battery, self.n_battery))
 
     def table_keys(self) -> np.ndarray:
@@ -221,9 +224,13 @@ class QTableAgent(Agent):
         b = np.clip(states.known_batteries(self.env_config.max_battery), 0,
                     self.env_config.battery_cap)
         if self.key_view == "features":
-            vectors = key_vector_batch if self.with_concepts else symbolic_features_batch
-            return feature_codes(vectors(states.grids, states.rows, states.cols, b,
-                                         self.env_config.max_battery), self.radix)
+            cfg = self.env_config
+            vectors = (key_vector_batch(states.grids, states.rows, states.cols, b,
+                                        cfg.max_battery, states.known_steps(), cfg.step_limit)
+                       if self.with_concepts else
+                       symbolic_features_batch(states.grids, states.rows, states.cols, b,
+                                               cfg.max_battery))
+            return feature_codes(vectors, self.radix)
         return pack_keys(states.grids, states.rows, states.cols, b, self.n_battery)
 
     def action_values(self, states: StateBatch) -> np.ndarray:

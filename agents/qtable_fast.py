@@ -147,14 +147,14 @@ def _max4(vals, idx):
 
 
 @njit(cache=True)
-def _state_key(world, learner, grid_code, row, col, battery, grid):
+def _state_key(world, learner, grid_code, row, col, battery, grid, steps):
     n_cols = grid.shape[1]
     if learner.key_view == VIEW_FEATURES:
         b = min(battery, world.battery_cap)
         # A radix longer than the rules' vocabulary keys on concepts too (dzenv.concepts).
         if learner.radix.size > N_FEATURES:
-            return feature_code(key_vector(grid, row, col, b, world.max_battery),
-                                learner.radix)
+            return feature_code(key_vector(grid, row, col, b, world.max_battery, steps,
+                                           world.step_limit), learner.radix)
         return feature_code(symbolic_features(grid, row, col, b, world.max_battery),
                             learner.radix)
     b = 0 if learner.n_battery == 1 else min(battery, world.battery_cap)
@@ -198,7 +198,7 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
             # survivors are rescued instead of re-packing every cell at every step.
             grid_code = pack_key(grid, 0, 0, 0, 1) // grid.size
             key = _state_key(world, learner, grid_code, ep[EP_ROW], ep[EP_COL], ep[EP_BATTERY],
-                             grid)
+                             grid, ep[EP_STEPS])
             idx = find(slots, keys, key, shift)
         while True:
             if count + _PER_STEP > limit:
@@ -223,7 +223,8 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
             if rescued:
                 grid_code -= np.int64(SURVIVOR) << np.int64(2 * (row * n_cols + col))
             total += reward
-            key2 = _state_key(world, learner, grid_code, row, col, ep[EP_BATTERY], grid)
+            key2 = _state_key(world, learner, grid_code, row, col, ep[EP_BATTERY], grid,
+                              ep[EP_STEPS])
             if faithful:
                 # The listing updates the post-step state's row, bootstrapping from that row too.
                 idx2 = find(slots, keys, key2, shift)

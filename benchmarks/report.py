@@ -220,18 +220,30 @@ def _derived_meaning(col: str) -> str:
     return "see docs/rules.md (the validator's record) and docs/harness.md"
 
 
+_CEILINGS = (("oracle", "the `oracle` (an exact planner)"),
+             ("planner", "the `planner` (exact for the rescue count where moves are "
+                         "deterministic; under slip a plan, not a bound)"))
+
+
 def ceiling_line(summary: pd.DataFrame) -> str:
-    """The solvable ceiling next to the rescue rates: the oracle's, when the study has one."""
-    ok = summary[(summary.status == "ok") & (summary.agent == "oracle")]
+    """The solvable ceiling next to the rescue rates: the oracle's, else the planner's, when
+    the study has one; and the nearest-first baseline where the study has it."""
+    ok = summary[summary.status == "ok"] if "status" in summary else summary
     tail = ("Random layouts can wall survivors off, which caps every rescue rate; "
             "`python -m benchmarks.scripts.ceilings` measures the cap (docs/harness.md).")
-    if ok.empty or "agent_rescue_rate" not in ok.columns:
-        return ("Ceiling: no `oracle` cell in this study (add `--agent oracle` for the "
-                f"solvable ceiling on these layouts). {tail}\n")
-    rate = ok.groupby("seed")["agent_rescue_rate"].first()
-    return (f"Ceiling: the `oracle` (an exact planner) rescues {100 * float(rate.mean()):.1f}% of "
-            f"survivors on these held-out layouts (`agent_rescue_rate`, {len(rate)} seed(s)); "
-            f"no agent can do better here. {tail}\n")
+    if "agent_rescue_rate" not in ok.columns:
+        return f"Ceiling: no agent rescue rates in this study. {tail}\n"
+    nearest = ok[ok.agent == "nearest"].groupby("seed")["agent_rescue_rate"].first()
+    base = (f" The nearest-first baseline (`nearest`) rescues {100 * float(nearest.mean()):.1f}%."
+            if len(nearest) else "")
+    for agent, what in _CEILINGS:
+        rate = ok[ok.agent == agent].groupby("seed")["agent_rescue_rate"].first()
+        if len(rate):
+            return (f"Ceiling: {what} rescues {100 * float(rate.mean()):.1f}% of survivors on "
+                    f"these held-out layouts (`agent_rescue_rate`, {len(rate)} seed(s)); no "
+                    f"agent can do better here.{base} {tail}\n")
+    return ("Ceiling: no `oracle` or `planner` cell in this study (add `--agent oracle` for the "
+            f"solvable ceiling on these layouts).{base} {tail}\n")
 
 
 def thesis_rows(summary: pd.DataFrame, config: dict, out: Path) -> list[list[str]] | None:

@@ -4,6 +4,9 @@
 worlds (``dzenv.worlds``) with Gymnasium.
 """
 
+# First, before numba compiles anything: its cache folder, keyed on the source.
+from dzenv.plumbing import jit_cache  # noqa: F401, I001
+
 from gymnasium.envs.registration import register, registry
 
 from dzenv.config import EnvConfig

@@ -10,10 +10,16 @@ gauges):
   from it, either the path to its nearest charger or the nearest-neighbour chain through every
   other survivor reachable from it (then no charge is needed). ``none`` when no survivor is
   affordable: the agent must charge first, or cannot finish.
+- ``spare`` (planned): the battery left over after that survivor and what must follow it (the
+  charger or the chain), as a level: ``none`` (no survivor affordable), ``0``, ``1-2``,
+  ``3-5``, ``6+``. Under slip a move may go astray, and a plan with nothing spare runs flat.
 - ``full`` (perceived): the battery is at ``max_battery``.
 - ``bump`` (perceived): the first direction (Up, Down, Left, Right) whose neighbour is the
   border or an obstacle, ``none`` if every neighbour is open; moving there stays put, which on
   a charger is how the agent charges.
+- ``time_left`` (perceived): the steps left before the step limit as a fraction of it, in the
+  battery's four levels (``high`` without a limit); where the limit binds (the city), charging
+  late is wasted time.
 
 ``key_vector`` returns ``dzenv.features.symbolic_features`` followed by these, the vector a
 feature-keyed Q-table codes (``agents.qtable``'s ``key_features`` names any of them).
@@ -25,18 +31,22 @@ import numpy as np
 from numba import njit
 
 from dzenv.features import (
+    BATTERY_LABELS,
     DIRECTION_LABELS,
     FEATURES,
     N_FEATURES,
     Feature,
+    battery_level,
     symbolic_features,
 )
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
 
 CONCEPTS = (
     Feature("affordable_path", DIRECTION_LABELS, planned=True),
+    Feature("spare", ("none", "0", "1-2", "3-5", "6+"), planned=True),
     Feature("full", ("no", "yes")),
     Feature("bump", ("none", "up", "down", "left", "right")),
+    Feature("time_left", BATTERY_LABELS),
 )
 N_CONCEPTS = len(CONCEPTS)
 # What a feature-keyed table may key on: the rules' vocabulary, then the concepts.
@@ -77,14 +87,28 @@ def _bfs(grid, sources, n_sources, dist, first, queue):
 
 
 @njit(cache=True)
-def _chain_length(pair, start, used):
+def _pair_row(grid, survivors, k, i, pair, done, scratch):
+    """Fill ``pair[i]`` (path lengths from survivor ``i`` to every survivor) once, on demand."""
+    if done[i]:
+        return
+    dist, first, queue, sources = scratch
+    sources[0] = survivors[i]
+    _bfs(grid, sources, 1, dist, first, queue)
+    for j in range(k):
+        pair[i, j] = dist[survivors[j]]
+    done[i] = True
+
+
+@njit(cache=True)
+def _chain_length(grid, survivors, k, start, cap, pair, done, used, scratch):
     """The nearest-neighbour chain from survivor ``start`` through every survivor reachable
-    from it (``pair``: their path lengths, ``_FAR`` unreachable)."""
-    k = pair.shape[0]
+    from it (ties to the first in row-major order), or any length >= ``cap`` once it is
+    certain to reach ``cap``: past that the caller has no use for the exact figure."""
     used[:] = False
     used[start] = True
     cur, total = start, 0
-    while True:
+    while total < cap:
+        _pair_row(grid, survivors, k, cur, pair, done, scratch)
         best, nxt = _FAR, -1
         for j in range(k):
             if not used[j] and pair[cur, j] < best:
@@ -94,20 +118,24 @@ def _chain_length(pair, start, used):
         used[nxt] = True
         total += best
         cur = nxt
+    return total
 
 
 @njit(cache=True)
-def concept_features(grid, row, col, battery, max_battery):
-    """``int64[N_CONCEPTS]``, in ``CONCEPTS`` order (the values' indices)."""
+def concept_features(grid, row, col, battery, max_battery, steps=0, step_limit=0):
+    """``int64[N_CONCEPTS]``, in ``CONCEPTS`` order (the values' indices), for a state after
+    ``steps`` steps of an episode limited to ``step_limit`` (0: no limit). The survivors'
+    chains are searched only as far as the answer needs (a few breadth-first searches)."""
     n_rows, n_cols = grid.shape
     n = n_rows * n_cols
     out = np.zeros(N_CONCEPTS, dtype=np.int64)
-    out[1] = 1 if battery >= max_battery else 0
+    out[4] = 3 if step_limit <= 0 else battery_level(max(step_limit - steps, 0), step_limit)
+    out[2] = 1 if battery >= max_battery else 0
     for a in range(4):
         r2 = row + (-1 if a == 0 else (1 if a == 1 else 0))
         c2 = col + (-1 if a == 2 else (1 if a == 3 else 0))
         if r2 < 0 or r2 >= n_rows or c2 < 0 or c2 >= n_cols or grid[r2, c2] == OBSTACLE:
-            out[2] = 1 + a
+            out[3] = 1 + a
             break
     dist = np.empty(n, dtype=np.int64)
     first = np.empty(n, dtype=np.int64)
@@ -125,44 +153,53 @@ def concept_features(grid, row, col, battery, max_battery):
             m += 1
     if k == 0:
         return out
+    # The agent's search is kept in dist/first/queue; the survivors' searches use their own.
+    scratch = (np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+               np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
     to_charger = np.empty(n, dtype=np.int64)
     _bfs(grid, sources, m, to_charger, first, queue)
-    pair = np.empty((k, k), dtype=np.int64)
-    for i in range(k):
-        sources[0] = survivors[i]
-        _bfs(grid, sources, 1, dist, first, queue)
-        for j in range(k):
-            pair[i, j] = dist[survivors[j]]
     sources[0] = row * n_cols + col
     reached = _bfs(grid, sources, 1, dist, first, queue)
+    pair = np.empty((k, k), dtype=np.int64)
+    done = np.zeros(k, dtype=np.bool_)
     used = np.empty(k, dtype=np.bool_)
     for q in range(reached):
         cell = queue[q]
         if grid[cell // n_cols, cell % n_cols] != SURVIVOR:
             continue
+        if dist[cell] > battery:
+            break  # every survivor after this one is as far or farther
         i = 0
         while survivors[i] != cell:
             i += 1
-        after = min(to_charger[cell], _chain_length(pair, i, used))
-        if battery >= dist[cell] + after:
+        # A chain as long as the charger's path, or longer than the battery allows, changes
+        # nothing: the search stops there.
+        cap = min(to_charger[cell], battery - dist[cell] + 1)
+        after = min(to_charger[cell],
+                    _chain_length(grid, survivors, k, i, cap, pair, done, used, scratch))
+        spare = battery - dist[cell] - after
+        if spare >= 0:
             out[0] = 2 + first[cell]
+            out[1] = 1 if spare == 0 else (2 if spare <= 2 else (3 if spare <= 5 else 4))
             break
     return out
 
 
 @njit(cache=True)
-def key_vector(grid, row, col, battery, max_battery):
+def key_vector(grid, row, col, battery, max_battery, steps=0, step_limit=0):
     """``symbolic_features`` then ``concept_features``: ``int64[len(KEY_VOCABULARY)]``."""
     out = np.empty(N_FEATURES + N_CONCEPTS, dtype=np.int64)
     out[:N_FEATURES] = symbolic_features(grid, row, col, battery, max_battery)
-    out[N_FEATURES:] = concept_features(grid, row, col, battery, max_battery)
+    out[N_FEATURES:] = concept_features(grid, row, col, battery, max_battery, steps, step_limit)
     return out
 
 
 @njit(cache=True)
-def key_vector_batch(grids, rows, cols, batteries, max_battery):
+def key_vector_batch(grids, rows, cols, batteries, max_battery, steps, step_limit):
+    """``key_vector`` of many states; ``steps[N]`` taken so far (unknown: 0)."""
     n = grids.shape[0]
     out = np.empty((n, N_FEATURES + N_CONCEPTS), dtype=np.int64)
     for i in range(n):
-        out[i] = key_vector(grids[i], rows[i], cols[i], batteries[i], max_battery)
+        out[i] = key_vector(grids[i], rows[i], cols[i], batteries[i], max_battery, steps[i],
+                            step_limit)
     return out

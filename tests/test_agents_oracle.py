@@ -270,3 +270,18 @@ def test_cache_keeps_the_latest_layouts_and_plans_each_layout_once_per_batch(mon
     assert oracle.action_values(batch[:0]).shape == (0, 4)
     monkeypatch.setattr(oracle_module, "_Plan", plan_class)
     np.testing.assert_array_equal(q, OracleAgent(cfg).action_values(batch))
+
+
+def test_oracle_check_script_finds_the_oracle_exact_and_its_slip_values_unbiased(capsys):
+    from benchmarks.scripts.oracle_check import main
+
+    assert main(["--world", "thesis", "--layouts", "6"]) == 0
+    assert "differ from the independent search on 0;" in capsys.readouterr().out
+    assert main(["--world", "thesis", "--slip", "--layouts", "3", "--rollouts", "40"]) == 0
+    import re
+
+    out = capsys.readouterr().out
+    zs = [abs(float(z)) for z in re.findall(r"\(z ([+-][0-9.]+)\)", out)]
+    assert zs and max(zs) < 4, out  # the exact expectation lies within the rollouts' error
+    assert main(["--world", "city16"]) == 2  # refused in one line: the plan would not fit
+    assert "GiB" in capsys.readouterr().err

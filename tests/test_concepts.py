@@ -35,7 +35,7 @@ def distances(grid, start):
     return dist, first, order
 
 
-def reference(grid, row, col, battery, max_battery):
+def reference(grid, row, col, battery, max_battery, steps=0, step_limit=0):
     n_rows, n_cols = grid.shape
     survivors = [tuple(p) for p in np.argwhere(grid == SURVIVOR)]
     chargers = [tuple(p) for p in np.argwhere(grid == CHARGER)]
@@ -58,10 +58,15 @@ def reference(grid, row, col, battery, max_battery):
             cur = nxt
 
     dist, first, order = distances(grid, (row, col))
-    affordable = 0
+    affordable, spare_level = 0, 0
     for cell in order:
-        if grid[cell] == SURVIVOR and battery >= dist[cell] + min(to_charger(cell), chain(cell)):
+        if grid[cell] != SURVIVOR:
+            continue
+        spare = battery - dist[cell] - min(to_charger(cell), chain(cell))
+        if spare >= 0:
             affordable = 2 + first[cell]
+            spare_level = next(i for i, top in enumerate((0, 2, 5, float("inf")), 1)
+                               if spare <= top)
             break
     bump = 0
     for a, (dr, dc) in enumerate(MOVES):
@@ -69,7 +74,10 @@ def reference(grid, row, col, battery, max_battery):
         if not (0 <= r < n_rows and 0 <= c < n_cols) or grid[r, c] == OBSTACLE:
             bump = 1 + a
             break
-    return [affordable, int(battery >= max_battery), bump]
+    left, limit = max(step_limit - steps, 0), step_limit  # a quarter or less: "critical"
+    time_left = 3 if limit <= 0 else (0 if 4 * left <= limit else 1 if 2 * left <= limit else
+                                      2 if 4 * left <= 3 * limit else 3)
+    return [affordable, spare_level, int(battery >= max_battery), bump, time_left]
 
 
 @st.composite
@@ -82,16 +90,18 @@ def states(draw):
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     grid, row, col = sample_layout(rng, size, size, n_obstacles, n_survivors, n_chargers)
     max_battery = draw(st.integers(1, 20))
-    return grid, int(row), int(col), draw(st.integers(0, max_battery)), max_battery
+    step_limit = draw(st.sampled_from([0, 1, 7, 100]))
+    return (grid, int(row), int(col), draw(st.integers(0, max_battery)), max_battery,
+            draw(st.integers(0, max(step_limit, 5))), step_limit)
 
 
 @settings(max_examples=300, deadline=None)
 @given(states())
 def test_concepts_match_their_definitions(state):
-    grid, row, col, battery, max_battery = state
-    got = concept_features(grid, row, col, battery, max_battery).tolist()
-    assert got == reference(grid, row, col, battery, max_battery)
-    vector = key_vector(grid, row, col, battery, max_battery)
+    grid, row, col, battery, max_battery, steps, step_limit = state
+    got = concept_features(grid, row, col, battery, max_battery, steps, step_limit).tolist()
+    assert got == reference(grid, row, col, battery, max_battery, steps, step_limit)
+    vector = key_vector(grid, row, col, battery, max_battery, steps, step_limit)
     assert vector[:len(FEATURES)].tolist() == symbolic_features(
         grid, row, col, battery, max_battery).tolist()
     assert len(vector) == len(KEY_VOCABULARY)
@@ -113,13 +123,20 @@ def test_affordable_path_by_hand():
     grid[0, 4] = 0  # the left one is the last reachable: 2 steps and nothing after
     assert concept_features(grid, row, col, 2, 10)[0] == first("left")
     assert concept_features(grid, row, col, 1, 10)[0] == first("none")
-    assert concept_features(grid, row, col, 10, 10)[1:].tolist() == [1, 1]  # full; Up is the border
+    # battery 10 with the right one needing 4: 6 spare ("6+"); full; Up is the border
+    grid[0, 4] = 2
+    assert concept_features(grid, row, col, 10, 10)[1:].tolist() == [4, 1, 1, 3]
+    # time left: 30 of 100 steps is "low" (<= 1/2), 10 "critical" (<= 1/4)
+    assert concept_features(grid, row, col, 10, 10, 70, 100)[4] == 1
+    assert concept_features(grid, row, col, 10, 10, 90, 100)[4] == 0
+    assert concept_features(grid, row, col, 5, 10)[1].tolist() == 2  # 1 spare: "1-2"
 
 
 def test_planned_features_are_marked():
     planned = {f.name for f in KEY_VOCABULARY if f.planned}
-    assert planned == {"survivor_path", "charger_path", "affordable_path"}
-    assert [f.name for f in CONCEPTS] == ["affordable_path", "full", "bump"]
+    assert planned == {"survivor_path", "charger_path", "affordable_path", "spare"}
+    assert [f.name for f in CONCEPTS] == ["affordable_path", "spare", "full", "bump",
+                                          "time_left"]
 
 
 def test_qtable_on_concepts_keys_states_and_round_trips(tmp_path):
@@ -130,20 +147,21 @@ def test_qtable_on_concepts_keys_states_and_round_trips(tmp_path):
 
     cfg = EnvConfig(size=4, n_obstacles=3, n_survivors=3, n_chargers=1, max_battery=10,
                     max_steps=40)
-    names = ["affordable_path", "charger_path", "full", "bump"]
+    names = ["affordable_path", "charger_path", "full", "bump", "time_left"]
     agents = [QTableAgent(cfg, seed=3, key_features=names) for _ in range(2)]
     for a in agents:
         a.learn(300)
     assert np.array_equal(agents[0].table_q_values(), agents[1].table_q_values())
     a = agents[0]
-    assert a.key_space == 6 * 6 * 2 * 5 and 0 < a.n_states <= a.key_space
+    assert a.key_space == 6 * 6 * 2 * 5 * 4 and 0 < a.n_states <= a.key_space
     rng = np.random.default_rng(0)
     layouts = [sample_layout(rng, 4, 4, 3, 3, 1) for _ in range(200)]
     states = StateBatch(np.array([g for g, _, _ in layouts]), [r for _, r, _ in layouts],
-                        [c for _, _, c in layouts], rng.integers(0, 11, 200))
+                        [c for _, _, c in layouts], rng.integers(0, 11, 200),
+                        rng.integers(0, 41, 200))
     keys = a.state_keys(states)
-    one = [a.key_of(states.grids[i], states.rows[i], states.cols[i], states.batteries[i])
-           for i in range(len(states))]
+    one = [a.key_of(states.grids[i], states.rows[i], states.cols[i], states.batteries[i],
+                    states.steps[i]) for i in range(len(states))]
     assert keys.tolist() == one
     a.save(tmp_path / "agent")
     back = load_agent(tmp_path / "agent")

@@ -448,3 +448,16 @@ def test_learning_curves_draw_the_floor_and_the_ceiling():
     assert reference_levels(failed) == {"oracle (ceiling)": -80.0}
     assert reference_levels(None) == {}
     assert reference_levels(summary[summary.agent == "qtable"]) == {}
+
+
+def test_ceiling_line_falls_back_to_the_planner_and_names_nearest():
+    import pandas as pd
+
+    from benchmarks.report import ceiling_line
+
+    summary = pd.DataFrame({"status": "ok", "seed": [0, 0, 1, 1],
+                            "agent": ["planner", "nearest"] * 2,
+                            "agent_rescue_rate": [0.98, 0.74, 0.96, 0.76]})
+    line = ceiling_line(summary)
+    assert "the `planner`" in line and "97.0%" in line and "(`nearest`) rescues 75.0%" in line
+    assert "no `oracle` or `planner`" in ceiling_line(summary[summary.agent == "nearest"])
