@@ -43,6 +43,9 @@ def gym_rate(cfg, n_steps: int) -> float:
     env = DisasterZoneEnv(**cfg.kwargs())
     actions = np.random.default_rng(0).integers(0, 4, n_steps)
     env.reset(seed=0)
+    for a in actions[:10]:  # compile outside the clock
+        env.step(int(a))
+    env.reset(seed=0)
 
     def play():
         for a in actions:
@@ -159,12 +162,11 @@ def plot(rows: list[dict], path: Path) -> None:
     for label, ys in series.items():
         xs = [c for c, y in zip(cells, ys, strict=True) if y is not None]
         ax.plot(xs, [y for y in ys if y is not None], marker="o", label=label)
-    for c, r in zip(cells, rows, strict=True):
-        ax.annotate(r["world"], (c, ax.get_ylim()[0]), textcoords="offset points",
-                    xytext=(0, 4), ha="center", fontsize=8)
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("grid cells")
+    ax.set_xticks(cells, [f"{r['world']}\n{c} cells" for c, r in zip(cells, rows, strict=True)])
+    ax.minorticks_off()
+    ax.set_xlabel("world (grid cells, log scale)")
     ax.set_ylabel("cost (one core, CPU)")
     ax.set_title("What each world of the ladder costs")
     ax.legend(fontsize=8)

@@ -15,7 +15,7 @@ and thousands of return), so a sample's own variance is a poor scale: most sampl
 few of them and read as too good. The rescues and the length are bounded, and their z-scores
 take the largest variance a variable within those bounds can have at the exact mean
 (Bhatia-Davis: (max - mean)(mean - min)), a conservative scale; the return's use the sample's
-variance and lean positive.
+variance, which the rare losses can leave too small.
 """
 
 from __future__ import annotations
@@ -29,7 +29,9 @@ import numpy as np
 from agents.oracle import OracleAgent, plan_bytes
 from benchmarks.scripts.ceilings import exact_best_rescues, heldout_layouts
 from dzenv.batch import StateBatch
-from dzenv.env import DisasterZoneEnv, DZState
+from dzenv.env import DisasterZoneEnv
+from dzenv.layout import format_grid
+from dzenv.rollout import rollout
 from dzenv.world import SURVIVOR
 from dzenv.worlds import WORLDS, world
 
@@ -59,7 +61,6 @@ def deterministic(cfg, layouts) -> str:
 
 
 def monte_carlo(cfg, layouts, rollouts: int, seed: int) -> str:
-    env = DisasterZoneEnv(**cfg.kwargs())
     zs = {"rescued": [], "return": [], "steps": []}
     # Where every rollout gave the same figure there is no sampling error to scale by: those
     # layouts are left out of the z-scores and their largest difference is printed instead.
@@ -68,20 +69,13 @@ def monte_carlo(cfg, layouts, rollouts: int, seed: int) -> str:
     for i, (grid, pos) in enumerate(layouts):
         oracle = OracleAgent(cfg)  # one layout's plans in memory at a time
         expected = oracle.outcome(_start(grid, pos, cfg), steps_left=cfg.max_steps)[0]
-        rescued, returns, lengths = np.empty(rollouts), np.empty(rollouts), np.empty(rollouts)
-        for j in range(rollouts):
-            env.reset(seed=seed * 1_000_003 + i * 10_007 + j)
-            env.set_state(DZState(grid, agent_pos=pos, battery=cfg.max_battery, steps=0))
-            total, done, start = 0.0, False, int((grid == SURVIVOR).sum())
-            while not done:
-                s = env.get_state()
-                batch = StateBatch(s.grid[None], [s.agent_pos[0]], [s.agent_pos[1]],
-                                   [s.battery], [s.steps])
-                _, reward, terminated, truncated, info = env.step(int(oracle.predict(batch)[0]))
-                total += reward
-                done = terminated or truncated
-            rescued[j], returns[j] = start - info["survivors_left"], total
-            lengths[j] = info["steps"]
+        # The layout fixed, so that only the slips differ between its episodes.
+        fixed = cfg.replace(layout=format_grid(grid, pos))
+        seeds = [seed * 1_000_003 + i * 10_007 + j for j in range(rollouts)]
+        ro = rollout(lambda: DisasterZoneEnv(**fixed.kwargs()), seeds,  # noqa: B023
+                     oracle.predict)
+        rescued, returns, lengths = ro.rescued, ro.returns, ro.lengths
+        start = int((grid == SURVIVOR).sum())
         bounds = {"rescued": (0, start), "steps": (0, cfg.max_steps), "return": None}
         for name, values, exact in (("rescued", rescued, expected[0]),
                                     ("return", returns, expected[1]),
