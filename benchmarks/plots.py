@@ -67,21 +67,45 @@ def reference_levels(summary: pd.DataFrame | None) -> dict[str, float]:
     return levels
 
 
+# The smoothed curve of every agent and seed, kept beside the plots: the raw curves (a row per
+# training episode) stay local, so a rerun into a published folder on another machine still
+# draws every agent's curve.
+SMOOTHED_DIR = "curves"
+
+
+def smoothed_curve(out: Path, preset: str, agent: str, seed: int):
+    """``(episodes, moving mean of the return)`` of one trained agent: from its raw
+    ``curve.csv`` where the folder holds it (and then saved under ``plots/curves/``), else from
+    the saved smoothed copy; None without either (or when damaged)."""
+    saved = out / "plots" / SMOOTHED_DIR / f"{preset}_{agent}_seed{seed}.csv"
+    raw = out / agent_relpath(preset, agent, seed) / "curve.csv"
+    try:
+        if raw.is_file():
+            curve = pd.read_csv(raw)
+            if curve.empty or "return" not in curve:
+                return None
+            x, y = smooth_curve(curve["return"].to_numpy())
+            saved.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(saved) as tmp:
+                pd.DataFrame({"episode": x, "return": y}).to_csv(tmp, index=False)
+            return x, y
+        if saved.is_file():
+            curve = pd.read_csv(saved)
+            return curve["episode"].to_numpy(), curve["return"].to_numpy()
+    except (OSError, ValueError, KeyError):  # a damaged curve is left out of the figure
+        return None
+    return None
+
+
 def learning_curves(out: Path, cells: list[Cell], path: Path,
                     summary: pd.DataFrame | None = None) -> Path | None:
     groups: dict[tuple[str, str], list[np.ndarray]] = {}
     x_for: dict[tuple[str, str], np.ndarray] = {}
     for preset, agent, seed in sorted({(c.preset, c.agent, c.seed) for c in cells}):
-        curve_path = out / agent_relpath(preset, agent, seed) / "curve.csv"
-        if not curve_path.is_file():
+        smoothed = smoothed_curve(out, preset, agent, seed)
+        if smoothed is None:
             continue
-        try:
-            curve = pd.read_csv(curve_path)
-        except (OSError, ValueError):  # a damaged curve is left out of the figure
-            continue
-        if curve.empty or "return" not in curve:
-            continue
-        x, y = smooth_curve(curve["return"].to_numpy())
+        x, y = smoothed
         key = (preset, agent)
         groups.setdefault(key, []).append(y)
         if key not in x_for or len(x) < len(x_for[key]):

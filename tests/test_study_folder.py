@@ -461,3 +461,25 @@ def test_ceiling_line_falls_back_to_the_planner_and_names_nearest():
     line = ceiling_line(summary)
     assert "the `planner`" in line and "97.0%" in line and "(`nearest`) rescues 75.0%" in line
     assert "no `oracle` or `planner`" in ceiling_line(summary[summary.agent == "nearest"])
+
+
+def test_learning_curves_survive_a_machine_without_the_raw_curves(tmp_path):
+    import numpy as np
+    import pandas as pd
+
+    from benchmarks import plots
+    from benchmarks.folder import Cell
+
+    raw = tmp_path / "agents/tiny/qtable/seed0"
+    raw.mkdir(parents=True)
+    pd.DataFrame({"episode": range(500), "return": np.arange(500.0)}).to_csv(
+        raw / "curve.csv", index=False)
+    cells = [Cell("tiny", "qtable", "kmeans", 0)]
+    first = plots.smoothed_curve(tmp_path, "tiny", "qtable", 0)
+    saved = tmp_path / "plots/curves/tiny_qtable_seed0.csv"
+    assert saved.is_file()
+    (raw / "curve.csv").unlink()  # the raw curves are not committed
+    again = plots.smoothed_curve(tmp_path, "tiny", "qtable", 0)
+    assert np.array_equal(first[0], again[0]) and np.allclose(first[1], again[1])
+    assert plots.learning_curves(tmp_path, cells, tmp_path / "l.png") is not None
+    assert plots.smoothed_curve(tmp_path, "tiny", "qtable", 1) is None
