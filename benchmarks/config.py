@@ -305,7 +305,7 @@ def _named_world(env: dict) -> dict:
 
     rest = dict(env)
     name = rest.pop("world")
-    if name not in WORLDS:
+    if not isinstance(name, str) or name not in WORLDS:
         raise HarnessError(f"env.world: unknown world {name!r}; allowed: {', '.join(WORLDS)}"
                            f"{did_you_mean(name, WORLDS)}")
     return {**WORLDS[name].kwargs(), **rest}

@@ -48,6 +48,8 @@ def test_presets_name_their_world_once():
     with pytest.raises(HarnessError, match=r"env.world: unknown world 'batery8'; allowed: "
                                            r"thesis, battery8, city16; did you mean 'battery8'"):
         resolve("tiny", ["env.world=batery8"], ["random"], ["tree"])
+    with pytest.raises(HarnessError, match=r"env.world: unknown world \[8\]"):
+        resolve("tiny", ["env.world=[8]"], ["random"], ["tree"])
 
 
 def test_a_battery8_smoke_study_runs_whole(tmp_path):
