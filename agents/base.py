@@ -97,6 +97,18 @@ class Agent(Declared, ABC):
         """States the agent stored while learning (a Q-table's keys), or None."""
         return None
 
+    def play_greedy(self, budget: int, progress: bool = False) -> pd.DataFrame:
+        """``budget`` episodes of greedy play (episode ``i`` on seed ``seed + i``), as
+        ``learn``'s curve for agents that plan rather than learn (nearest, planner, oracle)."""
+        from dzenv.rollout import run_episodes
+
+        check_int("budget", budget, 0)
+
+        def act(obs: dict, steps: int) -> int:
+            return int(self.predict(StateBatch.from_observations([obs], steps=[steps]))[0])
+        return run_episodes(self.env_config, act, budget, seed=self.seed, progress=progress,
+                            desc=self.name)
+
     # --- persistence: a folder with agent.json and arrays; never pickle -----------------
     def save(self, folder: str | Path) -> None:
         folder = Path(folder)

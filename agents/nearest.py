@@ -9,11 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from agents.base import CURVE_COLUMNS, Agent
+from agents.base import Agent
 from dzenv.batch import StateBatch
-from dzenv.env import DisasterZoneEnv
 from dzenv.features import DIRECTION_LABELS, FEATURE_NAMES
-from dzenv.plumbing.params import check_int, declared
+from dzenv.plumbing.params import declared
 
 _PATH = FEATURE_NAMES.index("survivor_path")
 # ``survivor_path`` codes (DIRECTION_LABELS) to actions: none and here -> Up (0).
@@ -37,19 +36,4 @@ class NearestAgent(Agent):
         return out
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
-        check_int("budget", budget, 0)
-        env = DisasterZoneEnv(**self.env_config.kwargs())
-        rows = []
-        for i in range(budget):
-            _, info = env.reset(seed=self.seed + i)
-            start, total, done = info["survivors_left"], 0.0, False
-            while not done:
-                s = env.get_state()
-                batch = StateBatch(s.grid[None], [s.agent_pos[0]], [s.agent_pos[1]],
-                                   [s.battery], [s.steps])
-                _, reward, terminated, truncated, info = env.step(int(self.predict(batch)[0]))
-                total += reward
-                done = terminated or truncated
-            rows.append((i, total, start - info["survivors_left"], info["steps"],
-                         info["battery"] <= 0))
-        return pd.DataFrame(rows, columns=list(CURVE_COLUMNS))
+        return self.play_greedy(budget, progress)

@@ -35,13 +35,11 @@ from collections import OrderedDict
 import numpy as np
 import pandas as pd
 from numba import njit
-from tqdm.auto import tqdm
 
-from agents.base import CURVE_COLUMNS, Agent
+from agents.base import Agent
 from dzenv.batch import StateBatch
-from dzenv.env import DisasterZoneEnv
 from dzenv.episode import make_world
-from dzenv.plumbing.params import OneOf, check_int, declared
+from dzenv.plumbing.params import OneOf, declared
 from dzenv.world import MAX_OUTCOMES, SURVIVOR, is_terminal, move_outcomes, step_world
 
 OBJECTIVES = ("rescue", "return")
@@ -446,20 +444,4 @@ class OracleAgent(Agent):
         return int(self.outcome(batch, steps_left)[0, 0]), value
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
-        check_int("budget", budget, 0)
-        env = DisasterZoneEnv(**self.env_config.kwargs())
-        rows = []
-        for i in tqdm(range(budget), desc="oracle", disable=not progress, leave=False):
-            _, info = env.reset(seed=self.seed + i)
-            start, total, done = info["survivors_left"], 0.0, False
-            while not done:
-                s = env.get_state()
-                batch = StateBatch(s.grid[None], [s.agent_pos[0]], [s.agent_pos[1]],
-                                   [s.battery], [s.steps])
-                action = int(self.predict(batch)[0])
-                _, reward, terminated, truncated, info = env.step(action)
-                total += reward
-                done = terminated or truncated
-            rows.append((i, total, start - info["survivors_left"], info["steps"],
-                         info["battery"] <= 0))
-        return pd.DataFrame(rows, columns=list(CURVE_COLUMNS))
+        return self.play_greedy(budget, progress)

@@ -83,11 +83,10 @@ import numpy as np
 import pandas as pd
 from numba import njit
 
-from agents.base import CURVE_COLUMNS, Agent
+from agents.base import Agent
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
-from dzenv.env import DisasterZoneEnv
-from dzenv.plumbing.params import Int, check_int, declared
+from dzenv.plumbing.params import Int, declared
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR, step_world
 
 _INF = 2**30
@@ -593,22 +592,7 @@ class PlannerAgent(Agent):
             raise ValueError(f"states.steps must lie in -1..{cfg.max_steps}, got {bad}")
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
-        check_int("budget", budget, 0)
-        env = DisasterZoneEnv(**self.env_config.kwargs())
-        rows = []
-        for i in range(budget):
-            _, info = env.reset(seed=self.seed + i)
-            start, total, done = info["survivors_left"], 0.0, False
-            while not done:
-                s = env.get_state()
-                batch = StateBatch(s.grid[None], [s.agent_pos[0]], [s.agent_pos[1]],
-                                   [s.battery], [s.steps])
-                _, reward, terminated, truncated, info = env.step(int(self.predict(batch)[0]))
-                total += reward
-                done = terminated or truncated
-            rows.append((i, total, start - info["survivors_left"], info["steps"],
-                         info["battery"] <= 0))
-        return pd.DataFrame(rows, columns=list(CURVE_COLUMNS))
+        return self.play_greedy(budget, progress)
 
 
 # --- bounds for every policy ---------------------------------------------------------------

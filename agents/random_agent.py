@@ -29,7 +29,7 @@ class RandomAgent(Agent):
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
         # Nothing to learn; the curve records what random play earns, for the plots.
         rng = np.random.default_rng(self.seed)
-        return run_episodes(self.env_config, lambda obs: int(rng.integers(4)), budget,
+        return run_episodes(self.env_config, lambda obs, steps: int(rng.integers(4)), budget,
                             seed=self.seed, progress=progress, desc="random")
 
     def action_values(self, states):

@@ -48,12 +48,13 @@ def episode_cap(env_or_config, max_episode_steps: int | None = None) -> int:
     return ROLLOUT_CAP
 
 
-def run_episodes(env_config: EnvConfig, policy: Callable[[dict], int], n_episodes: int,
+def run_episodes(env_config: EnvConfig, policy: Callable[[dict, int], int], n_episodes: int,
                  seed: int, progress: bool = False, desc: str = "episodes",
                  max_episode_steps: int | None = None) -> pd.DataFrame:
-    """Play ``n_episodes`` with ``policy(base_observation) -> action``; episode ``i`` is reset
-    with seed ``seed + i``; each stops after ``episode_cap(env_config, max_episode_steps)``
-    steps at most. Returns one row per episode with ``agents.base.CURVE_COLUMNS``."""
+    """Play ``n_episodes`` with ``policy(base_observation, steps_taken) -> action``; episode
+    ``i`` is reset with seed ``seed + i``; each stops after ``episode_cap(env_config,
+    max_episode_steps)`` steps at most. Returns one row per episode with
+    ``agents.base.CURVE_COLUMNS``."""
     cap = episode_cap(env_config, max_episode_steps)
     env = dzenv.make(env_config)
     rows = []
@@ -62,7 +63,7 @@ def run_episodes(env_config: EnvConfig, policy: Callable[[dict], int], n_episode
         start = info["survivors_left"]
         total, done = 0.0, False
         while not done:
-            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            obs, reward, terminated, truncated, info = env.step(policy(obs, info["steps"]))
             total += reward
             done = terminated or truncated or info["steps"] >= cap
         rows.append((i, total, start - info["survivors_left"], info["steps"],

@@ -68,7 +68,7 @@ def test_no_step_limit_rollouts_stop_at_the_cap():
     assert rollout(lambda: dzenv.make(cfg), [0], _camper, max_episode_steps=7).lengths[0] == 7
     assert evaluate_policy(_camper, cfg, n_episodes=3, max_episode_steps=50)["mean_length"] == 50
     assert evaluate_policy(_camper, cfg, n_episodes=2)["mean_length"] == ROLLOUT_CAP
-    one = run_episodes(cfg, lambda obs: 3 if obs["agent"][1] == 0 else 0, 1, seed=0,
+    one = run_episodes(cfg, lambda obs, steps: 3 if obs["agent"][1] == 0 else 0, 1, seed=0,
                        max_episode_steps=12)
     assert one["steps"].tolist() == [12]
     # With a step limit the environment's own limit is the cap.
