@@ -86,8 +86,9 @@ from numba import njit
 from agents.base import Agent
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
+from dzenv.paths import FAR, breadth_first
 from dzenv.plumbing.params import Int, declared
-from dzenv.world import CHARGER, OBSTACLE, SURVIVOR, step_world
+from dzenv.world import CHARGER, SURVIVOR, step_world
 
 _INF = 2**30
 # Layouts kept: always the 64 most recent (an evaluation plays 64 layouts in lockstep), older
@@ -376,32 +377,12 @@ def _charger_distance(grid, nxt_cell):
     return dist
 
 
-@njit(cache=True)
 def _grid_reach(grid, cell, thesis):
     """Cells a walk from ``cell`` can reach, ignoring battery and time."""
-    n_rows, n_cols = grid.shape
-    n = n_rows * n_cols
-    seen = np.zeros(n, np.bool_)
-    queue = np.empty(n, np.int64)
-    seen[cell] = True
-    queue[0] = cell
-    head, tail = 0, 1
-    while head < tail:
-        p = queue[head]
-        head += 1
-        r, c = p // n_cols, p % n_cols
-        for a in range(4):
-            r2 = r + (-1 if a == 0 else (1 if a == 1 else 0))
-            c2 = c + (-1 if a == 2 else (1 if a == 3 else 0))
-            if r2 < 0 or r2 >= n_rows or c2 < 0 or c2 >= n_cols:
-                continue
-            q = r2 * n_cols + c2
-            if seen[q] or (grid[r2, c2] == OBSTACLE and not thesis):
-                continue
-            seen[q] = True
-            queue[tail] = q
-            tail += 1
-    return seen
+    n = grid.size
+    dist, first, queue = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    breadth_first(grid, np.array([cell], np.int64), 1, dist, first, queue, bool(thesis))
+    return dist < FAR
 
 
 # --- one layout's tables ------------------------------------------------------------------

@@ -39,6 +39,7 @@ from dzenv.features import (
     battery_level,
     symbolic_features,
 )
+from dzenv.paths import FAR, breadth_first
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
 
 CONCEPTS = (
@@ -52,38 +53,6 @@ N_CONCEPTS = len(CONCEPTS)
 # What a feature-keyed table may key on: the rules' vocabulary, then the concepts.
 KEY_VOCABULARY = FEATURES + CONCEPTS
 KEY_NAMES = tuple(f.name for f in KEY_VOCABULARY)
-_FAR = 1 << 30
-
-
-@njit(cache=True)
-def _bfs(grid, sources, n_sources, dist, first, queue):
-    """Breadth-first distances from ``sources`` (cell indices) around obstacles, neighbours
-    tried Up, Down, Left, Right; ``first[cell]`` is the first move (0-3) from a single source,
-    -1 at the source. Returns how many cells were reached, in order, in ``queue``."""
-    n_rows, n_cols = grid.shape
-    dist[:] = _FAR
-    for i in range(n_sources):
-        dist[sources[i]] = 0
-        first[sources[i]] = -1
-        queue[i] = sources[i]
-    head, tail = 0, n_sources
-    while head < tail:
-        cell = queue[head]
-        head += 1
-        r, c = cell // n_cols, cell % n_cols
-        for a in range(4):
-            r2 = r + (-1 if a == 0 else (1 if a == 1 else 0))
-            c2 = c + (-1 if a == 2 else (1 if a == 3 else 0))
-            if r2 < 0 or r2 >= n_rows or c2 < 0 or c2 >= n_cols:
-                continue
-            nxt = r2 * n_cols + c2
-            if dist[nxt] < _FAR or grid[r2, c2] == OBSTACLE:
-                continue
-            dist[nxt] = dist[cell] + 1
-            first[nxt] = a if first[cell] < 0 else first[cell]
-            queue[tail] = nxt
-            tail += 1
-    return tail
 
 
 @njit(cache=True)
@@ -93,7 +62,7 @@ def _pair_row(grid, survivors, k, i, pair, done, scratch):
         return
     dist, first, queue, sources = scratch
     sources[0] = survivors[i]
-    _bfs(grid, sources, 1, dist, first, queue)
+    breadth_first(grid, sources, 1, dist, first, queue)
     for j in range(k):
         pair[i, j] = dist[survivors[j]]
     done[i] = True
@@ -109,7 +78,7 @@ def _chain_length(grid, survivors, k, start, cap, pair, done, used, scratch):
     cur, total = start, 0
     while total < cap:
         _pair_row(grid, survivors, k, cur, pair, done, scratch)
-        best, nxt = _FAR, -1
+        best, nxt = FAR, -1
         for j in range(k):
             if not used[j] and pair[cur, j] < best:
                 best, nxt = pair[cur, j], j
@@ -157,9 +126,9 @@ def concept_features(grid, row, col, battery, max_battery, steps=0, step_limit=0
     scratch = (np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
     to_charger = np.empty(n, dtype=np.int64)
-    _bfs(grid, sources, m, to_charger, first, queue)
+    breadth_first(grid, sources, m, to_charger, first, queue)
     sources[0] = row * n_cols + col
-    reached = _bfs(grid, sources, 1, dist, first, queue)
+    reached = breadth_first(grid, sources, 1, dist, first, queue)
     pair = np.empty((k, k), dtype=np.int64)
     done = np.zeros(k, dtype=np.bool_)
     used = np.empty(k, dtype=np.bool_)
