@@ -137,28 +137,31 @@ def _transitions(world, grid, surv_rows, surv_cols):
 
 
 @njit(cache=True)
-def _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v_next, p, m, b, a, bonus):
-    """The expected value of action ``a``: its outcomes' bonus, reward and value after."""
+def _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v_next, p, m, b, a, bonus, lost):
+    """The expected value of action ``a``: its outcomes' bonus, reward and value after, where
+    the survivors in mask ``lost`` are gone by then (their deadlines have come)."""
     q = 0.0
     for o in range(t_n[a]):
         q += t_prob[a, o] * (bonus * t_resc[p, m, b, a, o] + t_rew[p, m, b, a, o]
-                             + v_next[t_pos[p, m, b, a, o], t_mask[p, m, b, a, o],
+                             + v_next[t_pos[p, m, b, a, o], t_mask[p, m, b, a, o] | lost,
                                       t_bat[p, m, b, a, o]])
     return q
 
 
 @njit(cache=True)
 def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, k, max_steps, big_a, big_b,
-           flat_step):
+           flat_step, lost_by):
     """``V[t, cell, mask, battery]``: the best expected value with ``t`` steps left (expectimax
-    where moves have several outcomes). A rescue made with ``t`` steps left earns
-    ``big_a + big_b * t`` on top of its reward (0 and 0: return only). A flat battery with
-    survivors left is worth ``flat_step * t``: the env's ``reward_flat_step`` for each step
-    left, paid on the step that runs flat."""
+    where moves have several outcomes); ``mask`` holds the survivors gone (rescued, or lost to
+    their deadlines: ``lost_by[s]`` is the mask of those lost once ``s`` steps are taken). A
+    rescue made with ``t`` steps left earns ``big_a + big_b * t`` on top of its reward (0 and
+    0: return only). A flat battery with survivors left is worth ``flat_step * t``: the env's
+    ``reward_flat_step`` for each step left, paid on the step that runs flat."""
     n_cells, n_masks, nb = t_pos.shape[0], t_pos.shape[1], t_pos.shape[2]
     v = np.zeros((max_steps + 1, n_cells, n_masks, nb))
     for t in range(1, max_steps + 1):
         bonus = big_a + big_b * t
+        lost = lost_by[max_steps - t + 1]
         for m in range(n_masks):
             left = k
             for j in range(k):
@@ -173,7 +176,7 @@ def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, k, max_steps, big_a
                     best = -np.inf
                     for a in range(4):
                         q = _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v[t - 1], p, m,
-                               b, a, bonus)
+                               b, a, bonus, lost)
                         if q > best:
                             best = q
                     v[t, p, m, b] = best
@@ -182,18 +185,20 @@ def _solve(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, k, max_steps, big_a
 
 @njit(cache=True)
 def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, battery,
-            steps_left, big_a, big_b, flat_step):
+            steps_left, big_a, big_b, flat_step, lost_by):
     """Play the plan greedily (ties to the lowest action, as ``predict``): the expected
     survivors rescued, return and steps. The distribution over (cell, mask, battery) is carried
     forward step by step; with deterministic moves it is one state, the plan's own path."""
     if t_n.max() == 1:
         return _follow_path(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask,
-                            battery, steps_left, big_a, big_b, flat_step)
+                            battery, steps_left, big_a, big_b, flat_step, lost_by)
     n_cells, n_masks, nb = t_pos.shape[0], t_pos.shape[1], t_pos.shape[2]
     now = np.zeros((n_cells, n_masks, nb))
     now[cell, mask, battery] = 1.0
     rescued, total, steps = 0.0, 0.0, 0.0
+    max_steps = v.shape[0] - 1
     for t in range(steps_left, 0, -1):
+        lost = lost_by[max_steps - t + 1]
         nxt = np.zeros_like(now)
         alive = False
         for c in range(n_cells):
@@ -212,7 +217,7 @@ def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, 
                     best, best_a = -np.inf, 0
                     for a in range(4):
                         q = _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v[t - 1], c,
-                               m, b, a, big_a + big_b * t)
+                               m, b, a, big_a + big_b * t, lost)
                         if q > best:
                             best, best_a = q, a
                     steps += pr
@@ -220,7 +225,7 @@ def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, 
                         po = pr * t_prob[best_a, o]
                         rescued += po * t_resc[c, m, b, best_a, o]
                         total += po * t_rew[c, m, b, best_a, o]
-                        nxt[t_pos[c, m, b, best_a, o], t_mask[c, m, b, best_a, o],
+                        nxt[t_pos[c, m, b, best_a, o], t_mask[c, m, b, best_a, o] | lost,
                             t_bat[c, m, b, best_a, o]] += po
         if not alive:
             break
@@ -230,10 +235,12 @@ def _follow(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, 
 
 @njit(cache=True)
 def _follow_path(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, mask, battery,
-                 steps_left, big_a, big_b, flat_step):
+                 steps_left, big_a, big_b, flat_step, lost_by):
     """``_follow`` where every move has one outcome: walk the one path."""
     rescued, total, steps = 0.0, 0.0, 0.0
+    max_steps = v.shape[0] - 1
     for t in range(steps_left, 0, -1):
+        lost = lost_by[max_steps - t + 1]
         left = k
         for j in range(k):
             if mask & (1 << j):
@@ -245,30 +252,49 @@ def _follow_path(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v, k, cell, m
         best, best_a = -np.inf, 0
         for a in range(4):
             q = _q(t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n, v[t - 1], cell, mask,
-                   battery, a, big_a + big_b * t)
+                   battery, a, big_a + big_b * t, lost)
             if q > best:
                 best, best_a = q, a
         rescued += t_resc[cell, mask, battery, best_a, 0]
         total += t_rew[cell, mask, battery, best_a, 0]
         steps += 1
         cell, mask, battery = (t_pos[cell, mask, battery, best_a, 0],
-                               t_mask[cell, mask, battery, best_a, 0],
+                               t_mask[cell, mask, battery, best_a, 0] | lost,
                                t_bat[cell, mask, battery, best_a, 0])
     return rescued, total, steps
 
 
-class _Plan:
-    """The solution for one static layout and survivor set."""
+def lost_masks(deadlines, max_steps: int) -> np.ndarray:
+    """``int64[max_steps + 2]``: entry ``s``, the mask of the survivors (bit ``j`` for
+    ``deadlines[j]``, a step count; 0: none) lost once ``s`` steps are taken."""
+    out = np.zeros(max_steps + 2, dtype=np.int64)
+    for j, d in enumerate(deadlines):
+        if d > 0:
+            out[min(d, max_steps + 1):] |= 1 << j
+    return out
 
-    def __init__(self, grid, survivors, cfg, big_a, big_b):
+
+class _Plan:
+    """The solution for one static layout, survivor set and the survivors' deadlines."""
+
+    def __init__(self, grid, survivors, deadlines, cfg, big_a, big_b):
         self.survivors = survivors  # tuple of (row, col)
+        self.deadlines = deadlines  # {(row, col): step count}, the survivors' with one
         rows = np.array([s[0] for s in survivors], dtype=np.int64)
         cols = np.array([s[1] for s in survivors], dtype=np.int64)
         self.t = _transitions(make_world(cfg), grid, rows, cols)
         self.big_a, self.big_b = big_a, big_b
         self.flat_step = cfg.reward_flat_step
-        self.v = _solve(*self.t, len(survivors), cfg.max_steps, big_a, big_b, self.flat_step)
+        self.max_steps = cfg.max_steps
+        self.lost_by = lost_masks([deadlines.get(s, 0) for s in survivors], cfg.max_steps)
+        self.v = _solve(*self.t, len(survivors), cfg.max_steps, big_a, big_b, self.flat_step,
+                        self.lost_by)
         self.nbytes = self.v.nbytes + sum(a.nbytes for a in self.t)
+
+    def covers(self, present: frozenset, deadlines: dict) -> bool:
+        """Whether this plan holds the survivors ``present`` with these deadlines."""
+        return present <= set(self.survivors) and all(
+            self.deadlines.get(s, 0) == deadlines.get(s, 0) for s in present)
 
     def mask(self, present) -> int:
         return sum(1 << j for j, s in enumerate(self.survivors) if s not in present)
@@ -279,15 +305,17 @@ class _Plan:
         t_pos, t_mask, t_bat, t_rew, t_resc, t_prob, t_n = self.t
         i = (cell, self.mask(present), battery)
         n = t_n.max()
+        lost = self.lost_by[self.max_steps - steps_left + 1]
         value = ((self.big_a + self.big_b * steps_left) * t_resc[i][:, :n] + t_rew[i][:, :n]
-                 + self.v[steps_left - 1, t_pos[i][:, :n], t_mask[i][:, :n], t_bat[i][:, :n]])
+                 + self.v[steps_left - 1, t_pos[i][:, :n], t_mask[i][:, :n] | lost,
+                          t_bat[i][:, :n]])
         if n == 1:
             return value[:, 0]  # one outcome: exactly its value, no product to round
         return (t_prob[:, :n] * value).sum(axis=1)
 
     def follow(self, cell, present, battery, steps_left):
         return _follow(*self.t, self.v, len(self.survivors), cell, self.mask(present), battery,
-                       steps_left, self.big_a, self.big_b, self.flat_step)
+                       steps_left, self.big_a, self.big_b, self.flat_step, self.lost_by)
 
 
 @declared
@@ -337,7 +365,8 @@ class OracleAgent(Agent):
         """The weight of one rescue (0 under the return objective)."""
         return self.big_a
 
-    def _plan(self, grid: np.ndarray) -> tuple[_Plan, frozenset]:
+    def _plan(self, grid: np.ndarray, deadlines: dict) -> tuple[_Plan, frozenset]:
+        """The plan for ``grid`` whose survivors have ``deadlines`` ({cell: step count})."""
         present = frozenset((int(r), int(c)) for r, c in zip(*np.nonzero(grid == SURVIVOR),
                                                                 strict=True))
         if len(present) > self.env_config.n_survivors:
@@ -347,12 +376,13 @@ class OracleAgent(Agent):
         static = np.where(grid == SURVIVOR, 0, grid).astype(np.int8)
         key = static.tobytes()
         plans = self._cache.get(key, [])
+        deadlines = {s: deadlines[s] for s in present if deadlines.get(s, 0) > 0}
         for plan in plans:
-            if present <= set(plan.survivors):
+            if plan.covers(present, deadlines):
                 self._cache.move_to_end(key)
                 return plan, present
         plan = _Plan(np.ascontiguousarray(grid, dtype=np.int8), tuple(sorted(present)),
-                     self.env_config, self.big_a, self.big_b)
+                     deadlines, self.env_config, self.big_a, self.big_b)
         plans.append(plan)
         self._cache[key] = plans
         self._cache.move_to_end(key)
@@ -399,8 +429,16 @@ class OracleAgent(Agent):
         steps = self.steps_left(states, steps_left)
         batteries = np.clip(states.known_batteries(cfg.max_battery), 0, cfg.battery_cap)
         out = np.empty((len(states), width))
+        counts = states.countdowns
         for i in self._by_layout(states):
-            plan, present = self._plan(states.grids[i])
+            deadlines = {}
+            if counts is not None:
+                # A deadline as a step count: the steps taken (those the plan reads) plus the
+                # steps left before the survivor is lost.
+                taken = cfg.max_steps - int(steps[i])
+                deadlines = {(int(r), int(c)): taken + int(counts[i, r, c])
+                             for r, c in zip(*np.nonzero(counts[i] > 0), strict=True)}
+            plan, present = self._plan(states.grids[i], deadlines)
             cell = int(states.rows[i]) * cfg.n_cols + int(states.cols[i])
             out[i] = getattr(plan, ask)(cell, present, int(batteries[i]), int(steps[i]))
         return out

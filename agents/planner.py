@@ -482,6 +482,9 @@ class PlannerAgent(Agent):
         if cfg.max_steps is None:
             raise ValueError("the planner plans over the steps left and needs a step limit; "
                              "got max_steps=None (give max_steps an integer)")
+        if cfg.deadlines:
+            raise ValueError("the planner's tours do not model survivor deadlines "
+                             f"(deadline_max={cfg.deadline_max}); use the oracle, which does")
         self.nb = battery_levels(cfg)
         self.big = float(cfg.max_steps + 2)
         # The largest tour table this budget allows, within _MAX_TABLE entries.

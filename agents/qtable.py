@@ -123,6 +123,10 @@ class QTableAgent(Agent):
             else bool(self.faithful)
         self.key_view = self.view if self.view != "auto" else \
             ("state" if self.is_faithful else "features")
+        if self.key_view == "state" and cfg.deadlines:
+            raise ValueError("view 'state' keys the packed grid, cell and battery, which cannot "
+                             "hold survivor deadlines; use view 'features' (with the "
+                             "deadline-aware concepts, e.g. key_features=['urgent_path', ...])")
         if self.zero_rows and not self.is_faithful:
             raise ValueError("zero_rows applies to the thesis-faithful mode only "
                              "(faithful=True, or 'auto' under rules='thesis')")
@@ -175,13 +179,18 @@ class QTableAgent(Agent):
     def n_states(self) -> int:
         return self._count
 
-    def key_of(self, grid, row, col, battery, steps: int = 0) -> int:
+    def key_of(self, grid, row, col, battery, steps: int = 0, countdown=None) -> int:
+        """The table key of one state (``countdown``: its survivors' steps left, where they
+        have deadlines)."""
         grid = np.ascontiguousarray(grid, dtype=np.int8)
         battery = min(max(int(battery), 0), self.env_config.battery_cap)
         if self.key_view == "features":
             cfg = self.env_config
-            vector = (key_vector(grid, int(row), int(col), battery, cfg.max_battery,
-                                 max(int(steps), 0), cfg.step_limit) if self.with_concepts
+            steps = max(int(steps), 0)
+            deadlines = np.zeros(0, np.int64) if countdown is None else np.where(
+                np.ravel(countdown) > 0, np.ravel(countdown) + steps, 0).astype(np.int64)
+            vector = (key_vector(grid, int(row), int(col), battery, cfg.max_battery, steps,
+                                 cfg.step_limit, deadlines) if self.with_concepts
                       else symbolic_features(grid, int(row), int(col), battery,
                                              cfg.max_battery))
             return int(feature_code(vector, self.radix))
@@ -226,7 +235,8 @@ class QTableAgent(Agent):
         if self.key_view == "features":
             cfg = self.env_config
             vectors = (key_vector_batch(states.grids, states.rows, states.cols, b,
-                                        cfg.max_battery, states.known_steps(), cfg.step_limit)
+                                        cfg.max_battery, states.known_steps(), cfg.step_limit,
+                                        states.deadline_cells())
                        if self.with_concepts else
                        symbolic_features_batch(states.grids, states.rows, states.cols, b,
                                                cfg.max_battery))

@@ -34,13 +34,13 @@ from dzenv.concepts import key_vector
 from dzenv.episode import (
     EP_BATTERY,
     EP_COL,
-    EP_LEFT,
+    EP_DEADLINES,
     EP_ROW,
-    EP_SIZE,
-    EP_START,
     EP_STEPS,
+    ep_length,
     make_trace,
     record_step,
+    rescued_of,
     reset_episode,
     step_draw,
     step_episode,
@@ -147,14 +147,14 @@ def _max4(vals, idx):
 
 
 @njit(cache=True)
-def _state_key(world, learner, grid_code, row, col, battery, grid, steps):
+def _state_key(world, learner, grid_code, row, col, battery, grid, steps, deadlines):
     n_cols = grid.shape[1]
     if learner.key_view == VIEW_FEATURES:
         b = min(battery, world.battery_cap)
         # A radix longer than the rules' vocabulary keys on concepts too (dzenv.concepts).
         if learner.radix.size > N_FEATURES:
             return feature_code(key_vector(grid, row, col, b, world.max_battery, steps,
-                                           world.step_limit), learner.radix)
+                                           world.step_limit, deadlines), learner.radix)
         return feature_code(symbolic_features(grid, row, col, b, world.max_battery),
                             learner.radix)
     b = 0 if learner.n_battery == 1 else min(battery, world.battery_cap)
@@ -198,7 +198,7 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
             # survivors are rescued instead of re-packing every cell at every step.
             grid_code = pack_key(grid, 0, 0, 0, 1) // grid.size
             key = _state_key(world, learner, grid_code, ep[EP_ROW], ep[EP_COL], ep[EP_BATTERY],
-                             grid, ep[EP_STEPS])
+                             grid, ep[EP_STEPS], ep[EP_DEADLINES:])
             idx = find(slots, keys, key, shift)
         while True:
             if count + _PER_STEP > limit:
@@ -224,7 +224,7 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
                 grid_code -= np.int64(SURVIVOR) << np.int64(2 * (row * n_cols + col))
             total += reward
             key2 = _state_key(world, learner, grid_code, row, col, ep[EP_BATTERY], grid,
-                              ep[EP_STEPS])
+                              ep[EP_STEPS], ep[EP_DEADLINES:])
             if faithful:
                 # The listing updates the post-step state's row, bootstrapping from that row too.
                 idx2 = find(slots, keys, key2, shift)
@@ -250,7 +250,7 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
                 break
         episode[_ACTIVE] = 0
         curve.returns[n_done] = total
-        curve.rescued[n_done] = ep[EP_START] - ep[EP_LEFT]
+        curve.rescued[n_done] = rescued_of(ep)
         curve.steps[n_done] = ep[EP_STEPS]
         curve.battery_out[n_done] = ep[EP_BATTERY] <= 0
         epsilon = max(learner.epsilon_min, epsilon * learner.epsilon_decay)
@@ -286,7 +286,7 @@ def train(rng, n_episodes, world, learner, table, curve, rates, trace=None):
     slots, keys, vals, count, shift = table
     meta = np.array([count, shift], dtype=np.int64)
     episode = np.zeros(5, dtype=np.int64)
-    ep = np.zeros(EP_SIZE, dtype=np.int64)
+    ep = np.zeros(ep_length(*world.fixed_grid.shape), dtype=np.int64)
     state = np.array([rates.epsilon, rates.alpha, 0.0])
     grid = np.empty_like(world.fixed_grid)
     while _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, state,

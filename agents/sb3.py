@@ -199,10 +199,10 @@ class SB3Agent(Agent):
         cfg = self.env_config
         if self.view == "egocentric":
             return egocentric_states(states, self.radius, cfg.max_battery, cfg.max_steps,
-                                     self.time_scalar, self.time_levels)
+                                     self.time_scalar, self.time_levels, cfg.deadline_max)
         if len(states) == 0:
             return np.zeros((0, self.model.observation_space.shape[0]), dtype=np.float32)
-        return states.flat(cfg.max_battery)
+        return states.flat(cfg.max_battery, cfg.deadline_max)
 
     def action_values(self, states: StateBatch) -> np.ndarray:
         with torch.no_grad():

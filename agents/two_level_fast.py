@@ -43,13 +43,12 @@ from agents.qtable_fast import (
 from dzenv.episode import (
     EP_BATTERY,
     EP_COL,
-    EP_LEFT,
     EP_ROW,
-    EP_SIZE,
-    EP_START,
     EP_STEPS,
+    ep_length,
     make_trace,
     record_step,
+    rescued_of,
     reset_episode,
     step_draw,
     step_episode,
@@ -216,7 +215,7 @@ def _run(rng, top_rng, n_episodes, world, learner, top, slots, keys, vals, qmeta
         episode[_ACTIVE] = 0
         _end_episode(s, False)
         curve.returns[n_done] = total
-        curve.rescued[n_done] = ep[EP_START] - ep[EP_LEFT]
+        curve.rescued[n_done] = rescued_of(ep)
         curve.steps[n_done] = ep[EP_STEPS]
         curve.battery_out[n_done] = ep[EP_BATTERY] <= 0
         epsilon = max(learner.epsilon_min, epsilon * learner.epsilon_decay)
@@ -243,7 +242,7 @@ def train(rng, top_rng, n_episodes, world, learner, top, table, store, curve, ra
     slots, keys, vals, count, shift = table
     qmeta = np.array([count, shift], dtype=np.int64)
     episode = np.zeros(7, dtype=np.int64)
-    ep = np.zeros(EP_SIZE, dtype=np.int64)
+    ep = np.zeros(ep_length(*world.fixed_grid.shape), dtype=np.int64)
     x = np.zeros(N_FEATURES, dtype=np.int64)
     state = np.array([rates.epsilon, rates.alpha, 0.0])
     grid = np.empty_like(world.fixed_grid)

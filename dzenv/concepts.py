@@ -13,6 +13,18 @@ gauges):
 - ``spare`` (planned): the battery left over after that survivor and what must follow it (the
   charger or the chain), as a level: ``none`` (no survivor affordable), ``0``, ``1-2``,
   ``3-5``, ``6+``. Under slip a move may go astray, and a plan with nothing spare runs flat.
+- ``safe_path`` (planned): as ``affordable_path``, with a reserve: the battery must cover the
+  plan and a fifth of its length again. Under slip 0.1 a move goes astray one time in ten and
+  costs about two steps to undo, a fifth of a step per planned step on average; the nearest
+  survivor affordable without that reserve is one a slipping agent often runs flat on.
+- ``reserve`` (planned): whether the plan of ``affordable_path`` leaves the reserve that
+  ``safe_path`` asks for (``no`` also where no survivor is affordable): one bit where
+  ``safe_path`` is a whole direction, so a table keyed on it grows twofold, not sixfold.
+- ``urgent_path`` (planned), where survivors have deadlines: the first move toward the
+  survivor with the least time to spare (its steps left before it is lost, less the path to
+  it) among those the agent can still reach in time and the battery affords; ``none`` when
+  none has a deadline it can make. Every survivor-seeking concept skips survivors the agent
+  cannot reach before their deadline.
 - ``full`` (perceived): the battery is at ``max_battery``.
 - ``bump`` (perceived): the first direction (Up, Down, Left, Right) whose neighbour is the
   border or an obstacle, ``none`` if every neighbour is open; moving there stays put, which on
@@ -48,6 +60,9 @@ CONCEPTS = (
     Feature("full", ("no", "yes")),
     Feature("bump", ("none", "up", "down", "left", "right")),
     Feature("time_left", BATTERY_LABELS),
+    Feature("safe_path", DIRECTION_LABELS, planned=True),
+    Feature("urgent_path", DIRECTION_LABELS, planned=True),
+    Feature("reserve", ("no", "yes"), planned=True),
 )
 N_CONCEPTS = len(CONCEPTS)
 # What a feature-keyed table may key on: the rules' vocabulary, then the concepts.
@@ -90,11 +105,17 @@ def _chain_length(grid, survivors, k, start, cap, pair, done, used, scratch):
     return total
 
 
+# The deadlines a concept reads where survivors have none.
+NO_DEADLINES = np.zeros(0, dtype=np.int64)
+
+
 @njit(cache=True)
-def concept_features(grid, row, col, battery, max_battery, steps=0, step_limit=0):
+def concept_features(grid, row, col, battery, max_battery, steps, step_limit, deadlines):
     """``int64[N_CONCEPTS]``, in ``CONCEPTS`` order (the values' indices), for a state after
-    ``steps`` steps of an episode limited to ``step_limit`` (0: no limit). The survivors'
-    chains are searched only as far as the answer needs (a few breadth-first searches)."""
+    ``steps`` steps of an episode limited to ``step_limit`` (0: no limit); ``deadlines``: the
+    cells' deadlines as step counts (0: none; ``NO_DEADLINES`` where the world has none), as
+    ``dzenv.episode`` keeps them. The survivors' chains are searched only as far as the
+    answer needs (a few breadth-first searches)."""
     n_rows, n_cols = grid.shape
     n = n_rows * n_cols
     out = np.zeros(N_CONCEPTS, dtype=np.int64)
@@ -132,12 +153,23 @@ def concept_features(grid, row, col, battery, max_battery, steps=0, step_limit=0
     pair = np.empty((k, k), dtype=np.int64)
     done = np.zeros(k, dtype=np.bool_)
     used = np.empty(k, dtype=np.bool_)
+    timed = False  # a survivor with a deadline: the search cannot stop at the first affordable
+    if deadlines.size:
+        for i in range(k):
+            if deadlines[survivors[i]] > 0:
+                timed = True
+    least = FAR
     for q in range(reached):
         cell = queue[q]
         if grid[cell // n_cols, cell % n_cols] != SURVIVOR:
             continue
         if dist[cell] > battery:
             break  # every survivor after this one is as far or farther
+        slack = FAR
+        if timed and deadlines[cell] > 0:
+            slack = deadlines[cell] - steps - dist[cell]
+            if slack < 0:
+                continue  # lost before the agent could get there
         i = 0
         while survivors[i] != cell:
             i += 1
@@ -147,28 +179,37 @@ def concept_features(grid, row, col, battery, max_battery, steps=0, step_limit=0
         after = min(to_charger[cell],
                     _chain_length(grid, survivors, k, i, cap, pair, done, used, scratch))
         spare = battery - dist[cell] - after
-        if spare >= 0:
+        if spare >= 0 and out[0] == 0:
             out[0] = 2 + first[cell]
             out[1] = 1 if spare == 0 else (2 if spare <= 2 else (3 if spare <= 5 else 4))
-            break
+            out[7] = 1 if 5 * spare >= dist[cell] + after else 0
+        if spare >= 0 and slack < least:
+            least = slack
+            out[6] = 2 + first[cell]
+        if 5 * spare >= dist[cell] + after and out[5] == 0:
+            out[5] = 2 + first[cell]
+            if not timed:
+                break
     return out
 
 
 @njit(cache=True)
-def key_vector(grid, row, col, battery, max_battery, steps=0, step_limit=0):
+def key_vector(grid, row, col, battery, max_battery, steps, step_limit, deadlines):
     """``symbolic_features`` then ``concept_features``: ``int64[len(KEY_VOCABULARY)]``."""
     out = np.empty(N_FEATURES + N_CONCEPTS, dtype=np.int64)
     out[:N_FEATURES] = symbolic_features(grid, row, col, battery, max_battery)
-    out[N_FEATURES:] = concept_features(grid, row, col, battery, max_battery, steps, step_limit)
+    out[N_FEATURES:] = concept_features(grid, row, col, battery, max_battery, steps, step_limit,
+                                        deadlines)
     return out
 
 
 @njit(cache=True)
-def key_vector_batch(grids, rows, cols, batteries, max_battery, steps, step_limit):
-    """``key_vector`` of many states; ``steps[N]`` taken so far (unknown: 0)."""
+def key_vector_batch(grids, rows, cols, batteries, max_battery, steps, step_limit, deadlines):
+    """``key_vector`` of many states; ``steps[N]`` taken so far (unknown: 0), ``deadlines[N,
+    cells]`` (``dzenv.batch.StateBatch.deadline_cells``; zero columns without deadlines)."""
     n = grids.shape[0]
     out = np.empty((n, N_FEATURES + N_CONCEPTS), dtype=np.int64)
     for i in range(n):
         out[i] = key_vector(grids[i], rows[i], cols[i], batteries[i], max_battery, steps[i],
-                            step_limit)
+                            step_limit, deadlines[i])
     return out

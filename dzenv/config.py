@@ -48,6 +48,10 @@ class EnvConfig:
     # maximising agent may prefer it to charging; -(max_battery - reward_move) makes it cost
     # what sitting flat until the step limit would.
     reward_flat_step: float = 0.0
+    # Survivor deadlines: each survivor is lost once this many steps have passed, a number
+    # drawn uniformly from deadline_min..deadline_max with the layout (both 0: no deadlines).
+    deadline_min: int = 0
+    deadline_max: int = 0
     # Derived from ``layout`` (or ``size``); not constructor arguments.
     n_rows: int = field(init=False)
     n_cols: int = field(init=False)
@@ -55,7 +59,7 @@ class EnvConfig:
     def __post_init__(self):
         # NumPy integers pass validation but would break ``json.dumps(config.kwargs())``.
         for name in ("size", "n_obstacles", "n_survivors", "n_chargers", "max_battery",
-                     "max_steps"):
+                     "max_steps", "deadline_min", "deadline_max"):
             value = getattr(self, name)
             if isinstance(value, np.integer):
                 object.__setattr__(self, name, int(value))
@@ -69,6 +73,14 @@ class EnvConfig:
         check_int("max_battery", self.max_battery, 1, 10_000)
         # None: no step limit.
         check_int("max_steps", self.max_steps, 1, 1_000_000, none_ok=True)
+        check_int("deadline_max", self.deadline_max, 0, 1_000_000)
+        check_int("deadline_min", self.deadline_min, 0, 1_000_000)
+        if self.deadline_max and not 1 <= self.deadline_min <= self.deadline_max:
+            raise ValueError(f"deadline_min must be an integer in 1..{self.deadline_max} (the "
+                             f"deadline_max), got {self.deadline_min!r}")
+        if self.deadline_min and not self.deadline_max:
+            raise ValueError(f"deadline_min={self.deadline_min} needs a deadline_max of at "
+                             "least as much (deadline_max=0: no deadlines)")
         if self.layout is not None:
             grid, _ = parse_map(self.layout)
             set_ = object.__setattr__
@@ -104,6 +116,11 @@ class EnvConfig:
     @property
     def corner(self) -> bool:
         return self.start == "corner"
+
+    @property
+    def deadlines(self) -> bool:
+        """Whether survivors have deadlines (``deadline_max > 0``)."""
+        return self.deadline_max > 0
 
     @property
     def step_limit(self) -> int:

@@ -12,10 +12,12 @@ from dzenv.config import EnvConfig
 from dzenv.episode import (
     EP_BATTERY,
     EP_COL,
+    EP_DEADLINES,
     EP_LEFT,
+    EP_LOST,
     EP_ROW,
-    EP_SIZE,
     EP_STEPS,
+    ep_length,
     make_world,
     pack_world,
     reset_episode,
@@ -24,20 +26,31 @@ from dzenv.episode import (
 )
 from dzenv.layout import format_grid
 from dzenv.render import render_rgb
-from dzenv.world import needs_draw
+from dzenv.world import SURVIVOR, needs_draw
+
+
+def countdown_grid(deadlines: np.ndarray, steps: int, shape) -> np.ndarray:
+    """Each cell's steps left before its survivor is lost (0: none), from the absolute
+    deadlines of ``dzenv.episode``'s ``ep`` (0: none) after ``steps`` steps."""
+    d = np.asarray(deadlines, dtype=np.int64).reshape(shape)
+    return np.where(d > 0, np.maximum(d - steps, 0), 0)
 
 
 @dataclass
 class DZState:
-    """Everything that determines the future: grid, agent position, battery, steps taken."""
+    """Everything that determines the future: grid, agent position, battery, steps taken and,
+    where survivors have deadlines, each one's countdown (steps left before it is lost; 0
+    where there is no survivor with a deadline)."""
 
     grid: np.ndarray
     agent_pos: tuple[int, int]
     battery: int
     steps: int = 0
+    countdown: np.ndarray | None = None
 
     def copy(self) -> DZState:
-        return DZState(self.grid.copy(), self.agent_pos, self.battery, self.steps)
+        return DZState(self.grid.copy(), self.agent_pos, self.battery, self.steps,
+                       None if self.countdown is None else self.countdown.copy())
 
 
 class DisasterZoneEnv(gym.Env):
@@ -86,6 +99,10 @@ class DisasterZoneEnv(gym.Env):
       ``battery_cap`` (``EnvConfig.battery_cap``) is ``max_battery`` under ``"v1"``; under
       ``"thesis"``, where charging has no cap, it is ``max_battery + 3 * max_steps``, or
       ``2**31 - 1`` with ``max_steps=None``.
+
+    - ``"countdown"``, only where survivors have deadlines (``deadline_max > 0``):
+      ``Box(0, deadline_max, (n_rows, n_cols), int64)``, on each survivor's cell the steps left
+      before it is lost (at least 1 while it waits), 0 elsewhere.
 
     The observation holds the whole state but the steps taken (``steps_taken``,
     ``info["steps"]``), which matter only through the step limit. Views for other learners
@@ -139,7 +156,8 @@ class DisasterZoneEnv(gym.Env):
 
     - ``agent_pos``: the agent's (row, column), a tuple of ints;
     - ``battery``: the battery, an int;
-    - ``survivors_left``: survivors not yet rescued;
+    - ``survivors_left``: survivors not yet rescued (nor lost);
+    - ``survivors_lost``: survivors lost to their deadlines (0 without deadlines);
     - ``hit_obstacle``: whether this step moved into an obstacle (False after ``reset``);
     - ``rescued``: whether this step rescued a survivor (False after ``reset``);
     - ``steps``: steps taken since ``reset`` (also the ``steps_taken`` property).
@@ -173,6 +191,12 @@ class DisasterZoneEnv(gym.Env):
     - ``slip``: a number in [0, 1], the chance that a move slips to one of the two
       perpendicular directions, half each (``dzenv.world.move_outcomes``), drawn from
       ``np_random``; 0 by default.
+    - ``deadline_min``, ``deadline_max``: survivor deadlines, both 0 (none) by default, else
+      ``1 <= deadline_min <= deadline_max``: at reset each survivor gets a deadline drawn
+      uniformly from that range (``np_random``, in row-major order after the layout); a
+      survivor not rescued by the step that reaches its deadline is lost (its cell empties, it
+      still counts among the survivors at the start) and ``info["survivors_lost"]`` counts it.
+      The episode ends when nobody is left to rescue or lose.
     - ``render_mode``: ``None``, ``"ansi"`` (the map in its symbols, ``A`` over the agent's
       cell, then a battery and survivors line) or ``"rgb_array"`` (a ``uint8`` image).
 
@@ -215,21 +239,21 @@ class DisasterZoneEnv(gym.Env):
         self._world = make_world(cfg)
         self._packed = pack_world(self._world)
         self._draws = bool(needs_draw(self._world))
-        self.observation_space = spaces.Dict(
-            {
-                "grid": spaces.Box(0, 3, shape=(cfg.n_rows, cfg.n_cols), dtype=np.int8),
-                "agent": spaces.Box(
-                    np.zeros(2, dtype=np.int64),
-                    np.array([cfg.n_rows - 1, cfg.n_cols - 1], dtype=np.int64),
-                    dtype=np.int64,
-                ),
-                "battery": spaces.Box(0, cfg.battery_cap, shape=(1,), dtype=np.int64),
-            }
-        )
+        parts = {
+            "grid": spaces.Box(0, 3, shape=(cfg.n_rows, cfg.n_cols), dtype=np.int8),
+            "agent": spaces.Box(np.zeros(2, dtype=np.int64),
+                                np.array([cfg.n_rows - 1, cfg.n_cols - 1], dtype=np.int64),
+                                dtype=np.int64),
+            "battery": spaces.Box(0, cfg.battery_cap, shape=(1,), dtype=np.int64),
+        }
+        if cfg.deadlines:
+            parts["countdown"] = spaces.Box(0, cfg.deadline_max, shape=(cfg.n_rows, cfg.n_cols),
+                                            dtype=np.int64)
+        self.observation_space = spaces.Dict(parts)
         self.action_space = spaces.Discrete(4)
         # The episode as ``dzenv.episode`` keeps it: the grid and the counters.
         self._grid = np.zeros((cfg.n_rows, cfg.n_cols), np.int8)
-        self._ep = np.zeros(EP_SIZE, np.int64)
+        self._ep = np.zeros(ep_length(cfg.n_rows, cfg.n_cols), np.int64)
         self._started = False
 
     # --- state access, for validators and planners -------------------------------------
@@ -246,7 +270,8 @@ class DisasterZoneEnv(gym.Env):
         if not self._started:
             raise RuntimeError("call reset() before get_state()")
         return DZState(self._grid.copy(), self._agent_pos, int(self._ep[EP_BATTERY]),
-                       int(self._ep[EP_STEPS]))
+                       int(self._ep[EP_STEPS]),
+                       self._countdown() if self.config.deadlines else None)
 
     def set_state(self, state: DZState) -> None:
         """Put the environment into ``state`` (a copy is taken)."""
@@ -266,9 +291,21 @@ class DisasterZoneEnv(gym.Env):
             raise ValueError(f"battery must lie in 0..{cfg.battery_cap}, got {state.battery!r}")
         if steps < 0:
             raise ValueError(f"steps must be at least 0, got {state.steps!r}")
+        countdown = None
+        if cfg.deadlines:
+            if state.countdown is None:
+                raise ValueError("this world's survivors have deadlines: the state needs a "
+                                 "countdown grid")
+            countdown = np.asarray(state.countdown, dtype=np.int64)
+            if countdown.shape != grid.shape or countdown.min() < 0 \
+                    or countdown.max() > cfg.deadline_max:
+                raise ValueError(f"countdown must be a {grid.shape} grid of 0..{cfg.deadline_max}")
         self._grid[:, :] = grid
         start_episode(self._world, self._grid, self._ep, r, c)
         self._ep[EP_BATTERY], self._ep[EP_STEPS] = battery, steps
+        if countdown is not None:
+            live = (countdown > 0) & (grid == SURVIVOR)
+            self._ep[EP_DEADLINES:] = np.where(live, countdown + steps, 0).ravel()
         self._started = True
 
     # --- Gymnasium API -------------------------------------------------------------------
@@ -294,26 +331,37 @@ class DisasterZoneEnv(gym.Env):
             return None
         battery = int(self._ep[EP_BATTERY])
         if self.render_mode == "ansi":
-            return (
-                f"{format_grid(self._grid, self._agent_pos)}\n"
-                f"battery {battery}/{self.config.max_battery}  "
-                f"survivors left {int(self._ep[EP_LEFT])}\n"
-            )
+            text = (f"{format_grid(self._grid, self._agent_pos)}\n"
+                    f"battery {battery}/{self.config.max_battery}  "
+                    f"survivors left {int(self._ep[EP_LEFT])}")
+            if self.config.deadlines:
+                count = self._countdown()
+                waits = ", ".join(f"({r},{c}) {count[r, c]}" for r, c in np.argwhere(count > 0))
+                text += f"  lost {int(self._ep[EP_LOST])}  steps left: {waits or '-'}"
+            return text + "\n"
         return render_rgb(self._grid, self._agent_pos, battery, self.config.max_battery)
 
+    def _countdown(self) -> np.ndarray:
+        return countdown_grid(self._ep[EP_DEADLINES:], int(self._ep[EP_STEPS]),
+                              self._grid.shape)
+
     def _obs(self) -> dict:
-        return {
+        obs = {
             "grid": self._grid.copy(),
             "agent": self._ep[[EP_ROW, EP_COL]].copy(),
             "battery": np.array([min(int(self._ep[EP_BATTERY]), self.config.battery_cap)],
                                 dtype=np.int64),
         }
+        if self.config.deadlines:
+            obs["countdown"] = self._countdown()
+        return obs
 
     def _info(self, hit: bool, rescued: bool) -> dict:
         return {
             "agent_pos": self._agent_pos,
             "battery": int(self._ep[EP_BATTERY]),
             "survivors_left": int(self._ep[EP_LEFT]),
+            "survivors_lost": int(self._ep[EP_LOST]),
             "hit_obstacle": bool(hit),
             "rescued": bool(rescued),
             "steps": int(self._ep[EP_STEPS]),

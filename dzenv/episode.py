@@ -7,7 +7,17 @@ run millions of episodes inside one loop:
 
 - ``world``: the environment's constants, a ``World`` built once by ``make_world(config)``;
 - ``grid``: ``int8[n_rows, n_cols]``, the grid codes of ``dzenv.world`` (changed in place);
-- ``ep``: ``int64[EP_SIZE]``, the episode's counters, indexed by ``EP_ROW`` ... ``EP_START``.
+- ``ep``: ``int64[ep_length(n_rows, n_cols)]``, the episode's counters (``EP_SIZE`` of them,
+  indexed by ``EP_ROW`` ... ``EP_LOST``), then from ``EP_DEADLINES`` one slot per cell
+  (row-major): the step count at which the survivor there is lost, 0 where there is none or the
+  world has no deadlines.
+
+Survivor deadlines (``EnvConfig.deadline_min``/``deadline_max``): a survivor still on the grid
+once ``steps`` reaches its deadline is lost: its cell empties, it leaves ``EP_LEFT`` (the
+survivors still to rescue, which ends the episode at 0) and joins ``EP_LOST``, so the survivors
+rescued are ``EP_START - EP_LEFT - EP_LOST`` (``rescued_of``) and a lost one stays in the
+rescue rate's denominator. A step that enters the survivor's cell as its deadline comes still
+rescues it.
 
 The step limit is spelt one way: ``EnvConfig.max_steps`` is an integer or ``None`` (no
 limit), and compiled code reads ``EnvConfig.step_limit`` (``World.step_limit``), the same
@@ -24,6 +34,7 @@ from numba import njit
 from dzenv.config import NO_STEP_LIMIT, EnvConfig
 from dzenv.layout import parse_map
 from dzenv.world import (
+    SURVIVOR,
     count_survivors,
     direction_of,
     is_terminal,
@@ -32,15 +43,22 @@ from dzenv.world import (
     step_world,
 )
 
-# The episode's counters: agent cell, battery, steps taken, survivors left and at the start.
-EP_ROW, EP_COL, EP_BATTERY, EP_STEPS, EP_LEFT, EP_START = range(6)
-EP_SIZE = 6
+# The episode's counters: agent cell, battery, steps taken, survivors left (on the grid) and
+# at the start, survivors lost to their deadlines; then the deadlines, one slot per cell.
+EP_ROW, EP_COL, EP_BATTERY, EP_STEPS, EP_LEFT, EP_START, EP_LOST = range(7)
+EP_SIZE = 7
+EP_DEADLINES = EP_SIZE
+
+
+def ep_length(n_rows: int, n_cols: int) -> int:
+    """The length of an episode's ``ep`` array on an ``n_rows x n_cols`` grid."""
+    return EP_SIZE + n_rows * n_cols
 
 # ``fixed_grid`` is the fixed layout's grid, or a blank one of the right shape when layouts are
 # sampled (``use_fixed`` False). ``rewards`` is ``(move, obstacle, rescue)``.
 World = namedtuple("World", "fixed_grid fixed_row fixed_col use_fixed n_obstacles n_survivors "
                             "n_chargers corner max_battery battery_cap thesis rewards "
-                            "step_limit slip reward_flat_step")
+                            "step_limit slip reward_flat_step deadline_min deadline_max")
 
 
 def make_world(config: EnvConfig) -> World:
@@ -57,7 +75,8 @@ def make_world(config: EnvConfig) -> World:
         max_battery=int(config.max_battery), battery_cap=int(config.battery_cap),
         thesis=bool(config.thesis), rewards=tuple(float(r) for r in config.rewards),
         step_limit=int(config.step_limit), slip=float(config.slip),
-        reward_flat_step=float(config.reward_flat_step))
+        reward_flat_step=float(config.reward_flat_step),
+        deadline_min=int(config.deadline_min), deadline_max=int(config.deadline_max))
 
 
 @njit(cache=True)
@@ -68,6 +87,41 @@ def start_episode(world, grid, ep, row, col):
     ep[EP_STEPS] = 0
     ep[EP_LEFT] = count_survivors(grid)
     ep[EP_START] = ep[EP_LEFT]
+    ep[EP_LOST] = 0
+    ep[EP_DEADLINES:] = 0
+
+
+@njit(cache=True)
+def draw_deadlines(world, rng, grid, ep):
+    """Each survivor's deadline, uniform in ``deadline_min..deadline_max``, in row-major order
+    (nothing is drawn without deadlines, so layouts' random streams stay what they were)."""
+    if world.deadline_max <= 0:
+        return
+    n_cols = grid.shape[1]
+    for i in range(grid.size):
+        if grid[i // n_cols, i % n_cols] == SURVIVOR:
+            ep[EP_DEADLINES + i] = rng.integers(world.deadline_min, world.deadline_max + 1)
+
+
+@njit(cache=True, inline="always")
+def rescued_of(ep):
+    """Survivors rescued so far."""
+    return ep[EP_START] - ep[EP_LEFT] - ep[EP_LOST]
+
+
+@njit(cache=True)
+def expire_survivors(grid, ep):
+    """Remove the survivors whose deadline has come (``steps >= deadline``)."""
+    n_cols = grid.shape[1]
+    steps = ep[EP_STEPS]
+    for i in range(grid.size):
+        d = ep[EP_DEADLINES + i]
+        if d > 0 and d <= steps:
+            ep[EP_DEADLINES + i] = 0
+            if grid[i // n_cols, i % n_cols] == SURVIVOR:
+                grid[i // n_cols, i % n_cols] = 0
+                ep[EP_LEFT] -= 1
+                ep[EP_LOST] += 1
 
 
 @njit(cache=True)
@@ -81,6 +135,7 @@ def reset_episode(world, rng, grid, ep):
                                         world.n_survivors, world.n_chargers, world.corner)
         grid[:, :] = drawn
         start_episode(world, grid, ep, row, col)
+    draw_deadlines(world, rng, grid, ep)
 
 
 @njit(cache=True, inline="always")
@@ -109,6 +164,9 @@ def step_episode(world, grid, ep, action, u):
     ep[EP_STEPS] += 1
     if rescued:
         ep[EP_LEFT] -= 1
+        ep[EP_DEADLINES + row * grid.shape[1] + col] = 0
+    if world.deadline_max > 0:
+        expire_survivors(grid, ep)
     terminated = is_terminal(ep[EP_LEFT], battery)
     if battery <= 0 and ep[EP_LEFT] > 0 and world.step_limit != NO_STEP_LIMIT:
         # Flat with survivors left: the steps the episode would still have had, each at
@@ -125,7 +183,8 @@ def step_episode(world, grid, ep, action, u):
 def pack_world(world: World) -> np.ndarray:
     """The constants ``step_episode`` reads, as the float64 array ``step_packed`` takes."""
     return np.array([world.slip, world.max_battery, world.battery_cap, float(world.thesis),
-                     *world.rewards, world.step_limit, world.reward_flat_step])
+                     *world.rewards, world.step_limit, world.reward_flat_step,
+                     world.deadline_max])
 
 
 @njit(cache=True)
@@ -134,7 +193,7 @@ def step_packed(packed, grid, ep, action, u):
     blanks)."""
     world = World(grid, 0, 0, False, 0, 0, 0, False, np.int64(packed[1]), np.int64(packed[2]),
                   packed[3] != 0.0, (packed[4], packed[5], packed[6]), np.int64(packed[7]),
-                  packed[0], packed[8])
+                  packed[0], packed[8], 0, np.int64(packed[9]))
     return step_episode(world, grid, ep, action, u)
 
 
@@ -157,7 +216,7 @@ def record_step(trace, ep, action, reward, terminated, truncated, hit, rescued):
     if t >= trace.actions.size:
         return
     trace.actions[t], trace.rewards[t] = action, reward
-    trace.counters[t, :] = ep
+    trace.counters[t, :] = ep[:EP_SIZE]
     trace.flags[t, 0], trace.flags[t, 1] = terminated, truncated
     trace.flags[t, 2], trace.flags[t, 3] = hit, rescued
     trace.count[0] = t + 1

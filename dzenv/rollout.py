@@ -66,7 +66,8 @@ def run_episodes(env_config: EnvConfig, policy: Callable[[dict, int], int], n_ep
             obs, reward, terminated, truncated, info = env.step(policy(obs, info["steps"]))
             total += reward
             done = terminated or truncated or info["steps"] >= cap
-        rows.append((i, total, start - info["survivors_left"], info["steps"],
+        rows.append((i, total, start - info["survivors_left"] - info["survivors_lost"],
+                     info["steps"],
                      info["battery"] <= 0))
     env.close()
     return pd.DataFrame(rows, columns=["episode", "return", "rescued", "steps", "battery_out"])

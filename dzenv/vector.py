@@ -42,12 +42,15 @@ from dzenv.config import EnvConfig
 from dzenv.episode import (
     EP_BATTERY,
     EP_COL,
+    EP_DEADLINES,
     EP_LEFT,
+    EP_LOST,
     EP_ROW,
-    EP_SIZE,
     EP_START,
     EP_STEPS,
+    ep_length,
     make_world,
+    rescued_of,
     reset_episode,
     step_draw,
     step_episode,
@@ -70,7 +73,7 @@ def _encode(out, world, grid, ep, view):
     radius, max_steps, time_scalar, time_levels = view
     egocentric_encode(out, grid, ep[EP_ROW], ep[EP_COL], min(ep[EP_BATTERY], world.battery_cap),
                       ep[EP_STEPS], radius, world.max_battery, max_steps, time_scalar,
-                      time_levels)
+                      time_levels, ep[EP_DEADLINES:], world.deadline_max)
 
 
 @njit(cache=True)
@@ -116,7 +119,7 @@ def _step_worlds(world, view, same_step, rngs, grids, eps, returns, pending, act
             n_done += 1
             stats_r[i] = returns[i]
             stats_i[i, 0] = eps[i, EP_STEPS]
-            stats_i[i, 1] = eps[i, EP_START] - eps[i, EP_LEFT]
+            stats_i[i, 1] = rescued_of(eps[i])
             stats_i[i, 2] = eps[i, EP_START]
             stats_i[i, 3] = eps[i, EP_BATTERY] <= 0
             if same_step:
@@ -173,17 +176,18 @@ class DisasterZoneVectorEnv(VectorEnv):
         self.num_envs = n
         self.single_observation_space = egocentric_space(
             self.radius, cfg.max_battery, cfg.max_steps, cfg.battery_cap, self.time_scalar,
-            self.time_levels)
+            self.time_levels, cfg.deadline_max)
         self.single_action_space = spaces.Discrete(4)
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
         dim = egocentric_size(self.radius, cfg.max_battery, cfg.max_steps, self.time_scalar,
-                              self.time_levels)
+                              self.time_levels, cfg.deadline_max)
         self._world = make_world(cfg)
         self._view = (self.radius, int(cfg.step_limit), self.time_scalar, self.time_levels)
         z = np.zeros
         self._grids = z((n, cfg.n_rows, cfg.n_cols), np.int8)
-        self._eps, self._after = z((n, EP_SIZE), np.int64), z((n, EP_SIZE), np.int64)
+        n_ep = ep_length(cfg.n_rows, cfg.n_cols)
+        self._eps, self._after = z((n, n_ep), np.int64), z((n, n_ep), np.int64)
         self._returns, self._stats_r, self._stats_i = z(n), z(n), z((n, 4), np.int64)
         self._done = z(n, np.bool_)
         self._pending = z(n, np.bool_)
@@ -319,7 +323,8 @@ class DisasterZoneVectorEnv(VectorEnv):
         if reset is not None:
             hit[reset] = rescued[reset] = False
         info = {"agent_pos": eps[:, [EP_ROW, EP_COL]].copy(), "battery": eps[:, EP_BATTERY].copy(),
-                "survivors_left": eps[:, EP_LEFT].copy(), "hit_obstacle": hit,
+                "survivors_left": eps[:, EP_LEFT].copy(),
+                "survivors_lost": eps[:, EP_LOST].copy(), "hit_obstacle": hit,
                 "rescued": rescued, "steps": eps[:, EP_STEPS].copy()}
         for key in list(info):
             info["_" + key] = np.ones(n, dtype=bool)

@@ -13,8 +13,10 @@ import) and a preset of the harness (``benchmarks/presets.toml``).
   layouts of seed 0). The exact oracle is out of reach here (its values alone would take
   17 GB); ``agents.planner`` is exact for the rescue count and gives the bound.
 
-Each world has a slip variant (``slip=0.1``: ``...-Slip-v0``). The version in an id is bumped
-whenever the dynamics or rewards behind it change, as Gymnasium's convention asks.
+Each world has two dynamics variants: slip (``slip=0.1``: ``...-Slip-v0``) and survivor
+deadlines (``DEADLINES``: each survivor is lost unless rescued within a number of steps drawn
+uniformly from the world's range with the layout: ``...-Deadlines-v0``). The version in an id
+is bumped whenever the dynamics or rewards behind it change, as Gymnasium's convention asks.
 """
 
 from __future__ import annotations
@@ -39,22 +41,35 @@ WORLDS: dict[str, EnvConfig] = {
                         max_steps=80, **aligned(24)),
 }
 SLIP = 0.1
+# (deadline_min, deadline_max) per world: on the battery-bound 8x8, 10 to 60 steps of 200
+# (nearest-first rescues 0.69 of 50 held-out layouts, the oracle 0.94, against 0.74 and 0.98
+# without deadlines; ``python -m benchmarks.scripts.ladder_ceilings``).
+DEADLINES: dict[str, tuple[int, int]] = {"thesis": (5, 30), "battery8": (10, 60),
+                                         "city16": (10, 60)}
 IDS: dict[str, str] = {"thesis": "DisasterZone-v0", "battery8": "DisasterZone-Battery8x8-v0",
                        "city16": "DisasterZone-City16x16-v0"}
 
 
-def world(name: str, slip: bool = False) -> EnvConfig:
-    """The named world's configuration (with ``slip=SLIP`` where ``slip``)."""
+def world(name: str, slip: bool = False, deadlines: bool = False) -> EnvConfig:
+    """The named world's configuration (with ``slip=SLIP`` where ``slip``, its ``DEADLINES``
+    where ``deadlines``)."""
     if name not in WORLDS:
         raise ValueError(f"unknown world {name!r}; allowed: {', '.join(WORLDS)}")
     cfg = WORLDS[name]
-    return cfg.replace(slip=SLIP) if slip else cfg
+    if slip:
+        cfg = cfg.replace(slip=SLIP)
+    if deadlines:
+        low, high = DEADLINES[name]
+        cfg = cfg.replace(deadline_min=low, deadline_max=high)
+    return cfg
 
 
 def registered_ids() -> dict[str, EnvConfig]:
-    """Every registered id and its configuration: each world, and its slip variant."""
+    """Every registered id and its configuration: each world, its slip variant and its
+    deadlines variant."""
     out = {}
     for name, env_id in IDS.items():
         out[env_id] = world(name)
         out[env_id.replace("-v", "-Slip-v")] = world(name, slip=True)
+        out[env_id.replace("-v", "-Deadlines-v")] = world(name, deadlines=True)
     return out

@@ -15,27 +15,34 @@ from gymnasium import spaces
 from numba import njit
 
 from dzenv.config import NO_STEP_LIMIT
-from dzenv.features import FEATURE_NAMES, FEATURES, symbolic_features
+from dzenv.features import BATTERY_LABELS, FEATURES, Feature, battery_level, symbolic_features
 from dzenv.keys import key_space_size, pack_key
 from dzenv.plumbing.params import Int, OneOf
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR
 
 
-def flat_size(n_rows: int, n_cols: int, max_battery: int) -> int:
+def flat_size(n_rows: int, n_cols: int, max_battery: int, deadline_max: int = 0) -> int:
     n_cells = n_rows * n_cols
-    return 4 * n_cells + n_cells + max_battery + 2
+    return 4 * n_cells + n_cells + max_battery + 2 + (n_cells if deadline_max > 0 else 0)
 
 
-def flat_encode(grid, agent_pos, battery, max_battery) -> np.ndarray:
+def flat_encode(grid, agent_pos, battery, max_battery, countdown=None,
+                deadline_max: int = 0) -> np.ndarray:
     """Grid one-hot (4 codes per cell), agent cell one-hot, battery one-hot over
-    0..max_battery (clipped) and battery / max_battery (above 1 only under thesis rules)."""
+    0..max_battery (clipped) and battery / max_battery (above 1 only under thesis rules); where
+    survivors have deadlines (``deadline_max > 0``), then each cell's countdown /
+    ``deadline_max`` (0 where no survivor waits)."""
     n_rows, n_cols = grid.shape
     n_cells = n_rows * n_cols
-    out = np.zeros(flat_size(n_rows, n_cols, max_battery), dtype=np.float32)
+    out = np.zeros(flat_size(n_rows, n_cols, max_battery, deadline_max), dtype=np.float32)
     out[np.arange(n_cells) * 4 + grid.ravel().astype(np.int64)] = 1.0
     out[4 * n_cells + agent_pos[0] * n_cols + agent_pos[1]] = 1.0
     out[5 * n_cells + min(max(int(battery), 0), max_battery)] = 1.0
-    out[-1] = battery / max_battery
+    top = 5 * n_cells + max_battery + 1
+    out[top] = battery / max_battery
+    if deadline_max > 0:
+        if countdown is not None:
+            out[top + 1:] = np.asarray(countdown).ravel() / deadline_max
     return out
 
 
@@ -55,18 +62,33 @@ class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         gym.utils.RecordConstructorArgs.__init__(self)
         super().__init__(env)
         cfg = env.unwrapped.config
-        n = flat_size(cfg.n_rows, cfg.n_cols, cfg.max_battery)
+        n = flat_size(cfg.n_rows, cfg.n_cols, cfg.max_battery, cfg.deadline_max)
         high = np.ones(n, dtype=np.float32)
-        high[-1] = cfg.battery_cap / cfg.max_battery
+        high[5 * cfg.n_rows * cfg.n_cols + cfg.max_battery + 1] = \
+            cfg.battery_cap / cfg.max_battery
         self.observation_space = spaces.Box(np.zeros(n, np.float32), high, dtype=np.float32)
 
     def observation(self, obs):
-        return flat_encode(obs["grid"], obs["agent"], int(obs["battery"][0]),
-                           self.env.unwrapped.config.max_battery)
+        cfg = self.env.unwrapped.config
+        return flat_encode(obs["grid"], obs["agent"], int(obs["battery"][0]), cfg.max_battery,
+                           obs.get("countdown"), cfg.deadline_max)
+
+
+# The symbolic view's extra feature where survivors have deadlines (perceived: a gauge).
+COUNTDOWN_FEATURE = Feature("countdown", ("none",) + BATTERY_LABELS)
+
+
+def countdown_level(countdown, deadline_max: int) -> int:
+    """``COUNTDOWN_FEATURE``'s value: the most urgent survivor's steps left as a fraction of
+    ``deadline_max``, in the battery's four levels after ``none`` (no survivor waits)."""
+    waiting = np.asarray(countdown)[np.asarray(countdown) > 0]
+    return 0 if waiting.size == 0 else 1 + int(battery_level(int(waiting.min()), deadline_max))
 
 
 class SymbolicObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     r"""``MultiDiscrete`` features; ``feature_names`` and ``value_labels`` say what each means.
+    Where survivors have deadlines a last feature, ``countdown`` (``COUNTDOWN_FEATURE``),
+    follows the rules' vocabulary.
 
     >>> import dzenv
     >>> env = SymbolicObservation(dzenv.DisasterZoneEnv(layout="A S\n. C", max_battery=10))
@@ -85,18 +107,22 @@ class SymbolicObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArg
     charger_path down
     """
 
-    feature_names = FEATURE_NAMES
-    value_labels = tuple(f.values for f in FEATURES)
-
     def __init__(self, env: gym.Env):
         gym.utils.RecordConstructorArgs.__init__(self)
         super().__init__(env)
-        self.observation_space = spaces.MultiDiscrete([len(f.values) for f in FEATURES])
+        features = FEATURES + ((COUNTDOWN_FEATURE,) if env.unwrapped.config.deadlines else ())
+        self.feature_names = tuple(f.name for f in features)
+        self.value_labels = tuple(f.values for f in features)
+        self.observation_space = spaces.MultiDiscrete([len(f.values) for f in features])
 
     def observation(self, obs):
         agent = obs["agent"]
-        return symbolic_features(obs["grid"], int(agent[0]), int(agent[1]),
-                                 int(obs["battery"][0]), self.env.unwrapped.config.max_battery)
+        cfg = self.env.unwrapped.config
+        out = symbolic_features(obs["grid"], int(agent[0]), int(agent[1]),
+                                int(obs["battery"][0]), cfg.max_battery)
+        if cfg.deadlines:
+            out = np.append(out, countdown_level(obs["countdown"], cfg.deadline_max))
+        return out
 
 
 class StateKeyObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -121,6 +147,9 @@ class StateKeyObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArg
         gym.utils.RecordConstructorArgs.__init__(self, with_battery=with_battery)
         super().__init__(env)
         cfg = env.unwrapped.config
+        if cfg.deadlines:
+            raise ValueError("the state-key view packs grid, cell and battery and has no room "
+                             "for survivor deadlines; use the symbolic, flat or egocentric view")
         self.n_battery = cfg.battery_cap + 1 if with_battery else 1
         self.observation_space = spaces.Discrete(
             key_space_size(cfg.n_rows, cfg.n_cols, self.n_battery)
@@ -138,23 +167,32 @@ class StateKeyObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArg
 
 
 def egocentric_size(radius: int, max_battery: int, max_steps: int | None,
-                    time_scalar: bool = False, time_levels: int = 0) -> int:
-    """Length of the egocentric observation; time features count only with a step limit."""
+                    time_scalar: bool = False, time_levels: int = 0,
+                    deadline_max: int = 0) -> int:
+    """Length of the egocentric observation; time features count only with a step limit, the
+    countdown plane only where survivors have deadlines (``deadline_max > 0``)."""
     width = 2 * radius + 1
     n_time = 0 if max_steps is None else int(bool(time_scalar)) + int(time_levels)
-    return 4 * width * width + max_battery + 2 + n_time
+    return (4 + int(deadline_max > 0)) * width * width + max_battery + 2 + n_time
+
+
+# The deadlines an encoder reads where survivors have none.
+NO_DEADLINES = np.zeros(0, dtype=np.int64)
 
 
 @njit(cache=True)
 def egocentric_encode(out, grid, row, col, battery, steps, radius, max_battery, max_steps,
-                      time_scalar, time_levels):
+                      time_scalar, time_levels, deadlines, deadline_max):
     """Write the egocentric observation of one state into ``out`` (float32, zeroed here).
 
     Planes (each ``(2r+1)**2``, row-major, centred on the agent): obstacle, survivor, charger,
     off-grid. Then battery one-hot over 0..max_battery (clipped), battery / max_battery (above
     1 only under thesis rules), and with ``max_steps > 0``: steps_left / max_steps if
     ``time_scalar``, then a one-hot of ``time_levels`` equal bands of the steps left (lowest
-    band first). ``max_steps <= 0`` means no step limit: no time features.
+    band first). ``max_steps <= 0`` means no step limit: no time features. Where survivors
+    have deadlines (``deadline_max > 0``; ``deadlines`` the cells' deadlines as step counts, 0
+    where none, as ``dzenv.episode`` keeps them), a last window plane: each survivor's steps
+    left before it is lost / ``deadline_max``.
     """
     out[:] = 0.0
     n_rows, n_cols = grid.shape
@@ -187,35 +225,51 @@ def egocentric_encode(out, grid, row, col, battery, steps, radius, max_battery, 
             base += 1
         if time_levels > 0:
             out[base + min(left * time_levels // max_steps, time_levels - 1)] = 1.0
+            base += time_levels
+    if deadline_max > 0:
+        for dr in range(-radius, radius + 1):
+            r = row + dr
+            for dc in range(-radius, radius + 1):
+                c = col + dc
+                if 0 <= r < n_rows and 0 <= c < n_cols:
+                    d = deadlines[r * n_cols + c]
+                    if d > steps and grid[r, c] == SURVIVOR:
+                        out[base + (dr + radius) * width + (dc + radius)] = \
+                            (d - steps) / deadline_max
 
 
 @njit(cache=True)
 def egocentric_encode_batch(grids, rows, cols, batteries, steps, radius, max_battery,
-                            max_steps, time_scalar, time_levels, out):
+                            max_steps, time_scalar, time_levels, out, deadlines, deadline_max):
     for i in range(len(grids)):
         egocentric_encode(out[i], grids[i], rows[i], cols[i], batteries[i], steps[i], radius,
-                          max_battery, max_steps, time_scalar, time_levels)
+                          max_battery, max_steps, time_scalar, time_levels, deadlines[i],
+                          deadline_max)
     return out
 
 
 def egocentric_states(states, radius: int, max_battery: int, max_steps: int | None,
-                      time_scalar: bool = False, time_levels: int = 0) -> np.ndarray:
+                      time_scalar: bool = False, time_levels: int = 0,
+                      deadline_max: int = 0) -> np.ndarray:
     """``float32[N, D]`` egocentric observations of a ``dzenv.batch.StateBatch`` (unknown
-    battery read as full, unknown steps as the start of an episode)."""
-    n = egocentric_size(radius, max_battery, max_steps, time_scalar, time_levels)
+    battery read as full, unknown steps as the start of an episode; the countdown plane where
+    ``deadline_max > 0``, from ``states.countdowns``)."""
+    n = egocentric_size(radius, max_battery, max_steps, time_scalar, time_levels, deadline_max)
     out = np.zeros((len(states), n), dtype=np.float32)
     if len(states):
         egocentric_encode_batch(states.grids, states.rows, states.cols,
                                 states.known_batteries(max_battery), states.known_steps(),
                                 radius, max_battery,
                                 NO_STEP_LIMIT if max_steps is None else max_steps,
-                                bool(time_scalar), int(time_levels), out)
+                                bool(time_scalar), int(time_levels), out,
+                                states.deadline_cells(), int(deadline_max))
     return out
 
 
 def egocentric_space(radius: int, max_battery: int, max_steps: int | None, battery_cap: int,
-                     time_scalar: bool = False, time_levels: int = 0) -> spaces.Box:
-    n = egocentric_size(radius, max_battery, max_steps, time_scalar, time_levels)
+                     time_scalar: bool = False, time_levels: int = 0,
+                     deadline_max: int = 0) -> spaces.Box:
+    n = egocentric_size(radius, max_battery, max_steps, time_scalar, time_levels, deadline_max)
     high = np.ones(n, dtype=np.float32)
     high[4 * (2 * radius + 1) ** 2 + max_battery + 1] = battery_cap / max_battery
     return spaces.Box(np.zeros(n, np.float32), high, dtype=np.float32)
@@ -265,14 +319,20 @@ class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
             int(time_levels)
         self.observation_space = egocentric_space(self.radius, cfg.max_battery, cfg.max_steps,
                                                   cfg.battery_cap, self.time_scalar,
-                                                  self.time_levels)
+                                                  self.time_levels, cfg.deadline_max)
 
     def observation(self, obs):
         cfg = self.env.unwrapped.config
         out = np.empty(self.observation_space.shape[0], dtype=np.float32)
         egocentric_encode(out, obs["grid"], int(obs["agent"][0]), int(obs["agent"][1]),
                           int(obs["battery"][0]), int(self.env.unwrapped.steps_taken),
-                          self.radius, cfg.max_battery,
-                          cfg.step_limit,
-                          self.time_scalar, self.time_levels)
+                          self.radius, cfg.max_battery, cfg.step_limit, self.time_scalar,
+                          self.time_levels, *self._deadlines(obs))
         return out
+
+    def _deadlines(self, obs):
+        if "countdown" not in obs:
+            return NO_DEADLINES, 0
+        count = np.asarray(obs["countdown"], dtype=np.int64).ravel()
+        steps = int(self.env.unwrapped.steps_taken)
+        return np.where(count > 0, count + steps, 0), self.env.unwrapped.config.deadline_max

@@ -81,7 +81,7 @@ class Experience:
 
     @cached_property
     def flat(self) -> np.ndarray:
-        return self.states.flat(self.env_config.max_battery)
+        return self.states.flat(self.env_config.max_battery, self.env_config.deadline_max)
 
 
 @declared

@@ -114,25 +114,28 @@ def test_oracle_matches_brute_force_on_random_4x4_layouts(rules, objective):
     assert rescued_any > 0
 
 
-def _layout(cfg, seed):
+def _layout(cfg, seed, countdown=False):
     env = DisasterZoneEnv(**cfg.kwargs())
     env.reset(seed=seed)
     s = env.get_state()
-    return s.grid, s.agent_pos
+    return (s.grid, s.agent_pos, s.countdown) if countdown else (s.grid, s.agent_pos)
 
 
+@pytest.mark.parametrize("deadlines", [(0, 0), (3, 12)])
 @pytest.mark.parametrize("objective", ["rescue", "return"])
-def test_evaluation_achieves_the_plan_at_every_start_state(objective):
+def test_evaluation_achieves_the_plan_at_every_start_state(objective, deadlines):
     # A step limit that binds: a plan that ignored the steps taken would fall short of it.
+    # With deadlines, a plan that forgot them would count rescues that cannot happen.
     cfg = EnvConfig(size=4, n_obstacles=3, n_survivors=3, n_chargers=1, max_battery=6,
-                    max_steps=10)
+                    max_steps=10, deadline_min=deadlines[0], deadline_max=deadlines[1])
     oracle = OracleAgent(cfg, objective=objective)
     n, seed = 60, 2
     result = evaluate_policy(oracle.predict, cfg, n, seed)
     starts, survivors = [], []
     for i in range(n):
-        grid, pos = _layout(cfg, eval_seed(seed, i))
-        starts.append(StateBatch(grid[None], [pos[0]], [pos[1]], [cfg.max_battery], [0]))
+        grid, pos, count = _layout(cfg, eval_seed(seed, i), countdown=True)
+        starts.append(StateBatch(grid[None], [pos[0]], [pos[1]], [cfg.max_battery], [0],
+                                 None if count is None else count[None]))
         survivors.append(int((grid == SURVIVOR).sum()))
     starts = StateBatch.concat(starts)
     values = oracle.value(starts)
@@ -285,3 +288,61 @@ def test_oracle_check_script_finds_the_oracle_exact_and_its_slip_values_unbiased
     assert zs and max(zs) < 4, out  # the exact expectation lies within the rollouts' error
     assert main(["--world", "city16"]) == 2  # refused in one line: the plan would not fit
     assert "GiB" in capsys.readouterr().err
+
+
+def brute_force_env(env, state, objective):
+    """``brute_force`` over the environment itself (``set_state``/``step``): the deadlines
+    are the env's, never the oracle's."""
+    cfg = env.config
+    memo = {}
+
+    def best(s):
+        if s.steps == cfg.max_steps or s.battery <= 0 or not (s.grid == SURVIVOR).any():
+            return (0, 0, 0.0) if objective == "rescue" else 0.0
+        key = (s.grid.tobytes(), s.agent_pos, s.battery, s.steps, s.countdown.tobytes())
+        if key not in memo:
+            outcomes = []
+            for a in range(4):
+                env.set_state(s)
+                _, rew, *_, info = env.step(a)
+                after = best(env.get_state())
+                if objective == "rescue":
+                    n, timing, ret = after
+                    resc = int(info["rescued"])
+                    outcomes.append((n + resc, timing + (cfg.max_steps - s.steps) * resc,
+                                     ret + rew))
+                else:
+                    outcomes.append(after + rew)
+            memo[key] = max(outcomes)
+        return memo[key]
+
+    return best(state)
+
+
+@pytest.mark.parametrize("objective", ["rescue", "return"])
+def test_oracle_matches_brute_force_with_deadlines(objective):
+    """Survivors lost to their deadlines: the oracle's plan, from the first step and from one
+    part-way through, against a search over the env's own states."""
+    cfg = EnvConfig(max_battery=7, max_steps=10, deadline_min=2, deadline_max=9)
+    oracle = OracleAgent(cfg, objective=objective)
+    env = DisasterZoneEnv(**cfg.kwargs())
+    deadline_bound = 0
+    for seed in range(8):
+        env.reset(seed=seed)
+        start = env.get_state()
+        for steps_taken in (0, 2):
+            s = start.copy()
+            s.steps = steps_taken
+            s.countdown = np.where(s.countdown > 0, np.maximum(s.countdown - steps_taken, 1), 0)
+            expect = brute_force_env(env, s, objective)
+            batch = StateBatch(s.grid[None], [s.agent_pos[0]], [s.agent_pos[1]], [s.battery],
+                               [s.steps], s.countdown[None])
+            value = float(oracle.value(batch)[0])
+            got = oracle.decode(value) if objective == "rescue" else value
+            assert_same(got, expect)
+            # the same layout without deadlines: deadlines must bind somewhere
+            free = OracleAgent(cfg.replace(deadline_min=0, deadline_max=0), objective=objective)
+            plain = free.value(StateBatch(s.grid[None], [s.agent_pos[0]], [s.agent_pos[1]],
+                                          [s.battery], [s.steps]))[0]
+            deadline_bound += int(not np.isclose(plain, value))
+    assert deadline_bound > 0

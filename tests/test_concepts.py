@@ -8,7 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dzenv.concepts import CONCEPTS, KEY_VOCABULARY, concept_features, key_vector
+from dzenv.concepts import (
+    CONCEPTS,
+    KEY_VOCABULARY,
+    NO_DEADLINES,
+    concept_features,
+    key_vector,
+)
 from dzenv.features import DIRECTION_LABELS, FEATURES, symbolic_features
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR, sample_layout
 
@@ -35,7 +41,9 @@ def distances(grid, start):
     return dist, first, order
 
 
-def reference(grid, row, col, battery, max_battery, steps=0, step_limit=0):
+def reference(grid, row, col, battery, max_battery, steps=0, step_limit=0, deadlines=None):
+    """``deadlines``: {cell: step count} of the survivors that have one."""
+    deadlines = deadlines or {}
     n_rows, n_cols = grid.shape
     survivors = [tuple(p) for p in np.argwhere(grid == SURVIVOR)]
     chargers = [tuple(p) for p in np.argwhere(grid == CHARGER)]
@@ -58,16 +66,24 @@ def reference(grid, row, col, battery, max_battery, steps=0, step_limit=0):
             cur = nxt
 
     dist, first, order = distances(grid, (row, col))
-    affordable, spare_level = 0, 0
+    affordable, spare_level, safe, urgent, least, reserve = 0, 0, 0, 0, far, 0
     for cell in order:
-        if grid[cell] != SURVIVOR:
+        if grid[cell] != SURVIVOR or dist[cell] > battery:
             continue
-        spare = battery - dist[cell] - min(to_charger(cell), chain(cell))
-        if spare >= 0:
+        slack = deadlines[cell] - steps - dist[cell] if cell in deadlines else far
+        if slack < 0:
+            continue
+        after = min(to_charger(cell), chain(cell))
+        spare = battery - dist[cell] - after
+        if spare >= 0 and not affordable:
             affordable = 2 + first[cell]
             spare_level = next(i for i, top in enumerate((0, 2, 5, float("inf")), 1)
                                if spare <= top)
-            break
+            reserve = int(spare >= (dist[cell] + after) / 5)
+        if spare >= 0 and slack < least:
+            urgent, least = 2 + first[cell], slack
+        if spare >= (dist[cell] + after) / 5 and not safe:
+            safe = 2 + first[cell]
     bump = 0
     for a, (dr, dc) in enumerate(MOVES):
         r, c = row + dr, col + dc
@@ -77,7 +93,8 @@ def reference(grid, row, col, battery, max_battery, steps=0, step_limit=0):
     left, limit = max(step_limit - steps, 0), step_limit  # a quarter or less: "critical"
     time_left = 3 if limit <= 0 else (0 if 4 * left <= limit else 1 if 2 * left <= limit else
                                       2 if 4 * left <= 3 * limit else 3)
-    return [affordable, spare_level, int(battery >= max_battery), bump, time_left]
+    return [affordable, spare_level, int(battery >= max_battery), bump, time_left, safe, urgent,
+            reserve]
 
 
 @st.composite
@@ -91,17 +108,29 @@ def states(draw):
     grid, row, col = sample_layout(rng, size, size, n_obstacles, n_survivors, n_chargers)
     max_battery = draw(st.integers(1, 20))
     step_limit = draw(st.sampled_from([0, 1, 7, 100]))
-    return (grid, int(row), int(col), draw(st.integers(0, max_battery)), max_battery,
-            draw(st.integers(0, max(step_limit, 5))), step_limit)
+    steps = draw(st.integers(0, max(step_limit, 5)))
+    deadlines = np.zeros(cells, dtype=np.int64)
+    if draw(st.booleans()):  # some survivors with deadlines, some of them out of reach
+        for cell in np.flatnonzero(grid.ravel() == SURVIVOR):
+            deadlines[cell] = draw(st.sampled_from([0, steps + 1, steps + 3, steps + 30]))
+    return (grid, int(row), int(col), draw(st.integers(0, max_battery)), max_battery, steps,
+            step_limit, deadlines)
 
 
 @settings(max_examples=300, deadline=None)
 @given(states())
 def test_concepts_match_their_definitions(state):
-    grid, row, col, battery, max_battery, steps, step_limit = state
-    got = concept_features(grid, row, col, battery, max_battery, steps, step_limit).tolist()
-    assert got == reference(grid, row, col, battery, max_battery, steps, step_limit)
-    vector = key_vector(grid, row, col, battery, max_battery, steps, step_limit)
+    grid, row, col, battery, max_battery, steps, step_limit, deadlines = state
+    got = concept_features(grid, row, col, battery, max_battery, steps, step_limit,
+                           deadlines).tolist()
+    n_cols = grid.shape[1]
+    timed = {(int(i) // n_cols, int(i) % n_cols): int(d) for i, d in enumerate(deadlines) if d}
+    assert got == reference(grid, row, col, battery, max_battery, steps, step_limit, timed)
+    # Without deadlines an empty array and one of zeros read the same.
+    if not timed:
+        assert got == concept_features(grid, row, col, battery, max_battery, steps, step_limit,
+                                       NO_DEADLINES).tolist()
+    vector = key_vector(grid, row, col, battery, max_battery, steps, step_limit, deadlines)
     assert vector[:len(FEATURES)].tolist() == symbolic_features(
         grid, row, col, battery, max_battery).tolist()
     assert len(vector) == len(KEY_VOCABULARY)
@@ -115,28 +144,57 @@ def test_affordable_path_by_hand():
         X X X X X X
         . . . . . S""")
     first = DIRECTION_LABELS.index
+
+    def concepts(battery, steps=0, limit=0, deadlines=NO_DEADLINES):
+        return concept_features(grid, row, col, battery, 10, steps, limit, deadlines)
+
     # Right survivor: 1 step, then the chain to the left one (3) beats its charger (4): 4.
     # Left survivor: 2 steps, then its charger (1): 3. The walled-off one never counts.
-    assert concept_features(grid, row, col, 4, 10)[0] == first("right")
-    assert concept_features(grid, row, col, 3, 10)[0] == first("left")
-    assert concept_features(grid, row, col, 2, 10)[0] == first("none")
+    assert concepts(4, 0, 0)[0] == first("right")
+    assert concepts(3, 0, 0)[0] == first("left")
+    assert concepts(2, 0, 0)[0] == first("none")
     grid[0, 4] = 0  # the left one is the last reachable: 2 steps and nothing after
-    assert concept_features(grid, row, col, 2, 10)[0] == first("left")
-    assert concept_features(grid, row, col, 1, 10)[0] == first("none")
+    assert concepts(2, 0, 0)[0] == first("left")
+    assert concepts(1, 0, 0)[0] == first("none")
     # battery 10 with the right one needing 4: 6 spare ("6+"); full; Up is the border
     grid[0, 4] = 2
-    assert concept_features(grid, row, col, 10, 10)[1:].tolist() == [4, 1, 1, 3]
+    assert concepts(10, 0, 0)[1:5].tolist() == [4, 1, 1, 3]
     # time left: 30 of 100 steps is "low" (<= 1/2), 10 "critical" (<= 1/4)
-    assert concept_features(grid, row, col, 10, 10, 70, 100)[4] == 1
-    assert concept_features(grid, row, col, 10, 10, 90, 100)[4] == 0
-    assert concept_features(grid, row, col, 5, 10)[1].tolist() == 2  # 1 spare: "1-2"
+    assert concepts(10, 70, 100)[4] == 1
+    assert concepts(10, 90, 100)[4] == 0
+    assert concepts(5, 0, 0)[1].tolist() == 2  # 1 spare: "1-2"
+
+
+def test_deadlines_by_hand():
+    from dzenv.layout import parse_map
+
+    grid, (row, col) = parse_map("""
+        S . A . . S
+        . . . . . C""")
+    first = DIRECTION_LABELS.index
+    deadlines = np.zeros(grid.size, dtype=np.int64)
+
+    def concepts(steps=0):
+        return concept_features(grid, row, col, 10, 10, steps, 100, deadlines)
+
+    # No deadlines: the nearer one (left, 2 steps) is affordable and none is urgent.
+    assert concepts()[[0, 6]].tolist() == [first("left"), first("none")]
+    deadlines[5] = 9  # the right one (3 steps away) waits until step 9: urgent
+    assert concepts()[[0, 6]].tolist() == [first("left"), first("right")]
+    deadlines[0] = 12  # the left one waits longer: 12 - 2 = 10 to spare against 9 - 3 = 6
+    assert concepts()[[0, 6]].tolist() == [first("left"), first("right")]
+    # At step 7 the right one (due at 9, 3 steps away) cannot be made: skipped by all.
+    assert concepts(7)[[0, 6]].tolist() == [first("left"), first("left")]
+    deadlines[0] = 8  # neither can be made from step 7
+    assert concepts(7)[[0, 5, 6]].tolist() == [first("none")] * 3
 
 
 def test_planned_features_are_marked():
     planned = {f.name for f in KEY_VOCABULARY if f.planned}
-    assert planned == {"survivor_path", "charger_path", "affordable_path", "spare"}
+    assert planned == {"survivor_path", "charger_path", "affordable_path", "spare",
+                       "safe_path", "urgent_path", "reserve"}
     assert [f.name for f in CONCEPTS] == ["affordable_path", "spare", "full", "bump",
-                                          "time_left"]
+                                          "time_left", "safe_path", "urgent_path", "reserve"]
 
 
 def test_qtable_on_concepts_keys_states_and_round_trips(tmp_path):

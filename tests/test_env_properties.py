@@ -95,3 +95,51 @@ def test_battery_moves_by_the_rule(case):
         battery = expected
         if terminated or truncated:
             break
+
+
+@st.composite
+def deadline_env_and_actions(draw):
+    kwargs, seed, actions = draw(env_and_actions())
+    low = draw(st.integers(1, 30))
+    kwargs.update(deadline_min=low, deadline_max=draw(st.integers(low, 40)))
+    return kwargs, seed, actions
+
+
+@settings(max_examples=200, deadline=None)
+@given(deadline_env_and_actions())
+def test_deadline_invariants(case):
+    """Every survivor waits exactly its countdown: it ticks down by one a step, the survivor is
+    gone the step it reaches 0 (rescued on that step, or lost), and rescued + lost + left is
+    always the survivors at the start."""
+    kwargs, seed, actions = case
+    env = DisasterZoneEnv(**kwargs)
+    cfg = env.config
+    obs, info = env.reset(seed=seed)
+    start = info["survivors_left"]
+    count = obs["countdown"]
+    assert np.array_equal(count > 0, obs["grid"] == SURVIVOR)
+    assert count[count > 0].min() >= cfg.deadline_min and count.max() <= cfg.deadline_max
+    rescued, lost = 0, 0
+    for a in actions:
+        before = obs["grid"] == SURVIVOR
+        obs, reward, terminated, truncated, info = env.step(a)
+        now = obs["grid"] == SURVIVOR
+        rescued += int(info["rescued"])
+        gone = before & ~now
+        # the survivors that went: the one rescued, and every one whose countdown ran out
+        ran_out = before & (count == 1)
+        if info["rescued"]:
+            assert gone[info["agent_pos"]]
+            ran_out[info["agent_pos"]] = True
+        assert np.array_equal(gone, ran_out)
+        lost += int(gone.sum()) - int(info["rescued"])
+        # the ones still waiting ticked down by one
+        assert np.array_equal(obs["countdown"][now], count[now] - 1)
+        assert np.array_equal(obs["countdown"] > 0, now)
+        assert info["survivors_lost"] == lost
+        assert rescued + lost + info["survivors_left"] == start
+        assert env.observation_space.contains(obs)
+        count = obs["countdown"]
+        if terminated or truncated:
+            assert terminated == (info["survivors_left"] == 0 or info["battery"] <= 0)
+            break

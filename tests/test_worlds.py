@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import dzenv
-from dzenv.worlds import IDS, SLIP, WORLDS, registered_ids, world
+from dzenv.worlds import DEADLINES, IDS, SLIP, WORLDS, registered_ids, world
 
 
 @pytest.mark.parametrize("env_id", sorted(registered_ids()))
@@ -26,6 +26,15 @@ def test_worlds_and_their_slip_variants():
     assert b.reward_flat_step == -16.0 and b.reward_rescue > 0
     with pytest.raises(ValueError, match="unknown world 'battery9'; allowed: thesis"):
         world("battery9")
+    d = world("battery8", deadlines=True)
+    assert (d.deadline_min, d.deadline_max, d.slip) == (*DEADLINES["battery8"], 0.0)
+    assert registered_ids()["DisasterZone-Battery8x8-Deadlines-v0"] == d
+    assert set(DEADLINES) == set(WORLDS)
+    # the preset spells the same deadlines
+    from benchmarks.config import resolve
+
+    env = resolve("battery8-deadlines", [], ["nearest"], ["tree"]).env
+    assert (env["deadline_min"], env["deadline_max"]) == DEADLINES["battery8"]
 
 
 def test_the_oracle_refuses_the_city_up_front_with_the_memory_it_would_need():
@@ -67,3 +76,20 @@ def test_a_battery8_smoke_study_runs_whole(tmp_path):
     config = json.loads((out / "cells/battery8-tiny/qtable/tree/seed0/config.json").read_text())
     assert config["settings"]["env"]["size"] == 8
     assert config["settings"]["agent"]["params"]["key_features"][0] == "affordable_path"
+
+
+def test_a_deadlines_smoke_study_runs_whole_and_the_oracle_sees_the_deadlines(tmp_path):
+    import json
+
+    from benchmarks.run import main
+
+    out = tmp_path / "study"
+    assert main(["--preset", "battery8-deadlines-tiny", "--agent", "qtable", "oracle",
+                 "--extractor", "tree", "--seeds", "0", "--quiet", "--out", str(out)]) == 0
+    cells = out / "cells/battery8-deadlines-tiny"
+    rates = {}
+    for agent in ("qtable", "oracle"):
+        metrics = json.loads((cells / f"{agent}/tree/seed0/metrics.json").read_text())
+        assert metrics["status"] == "ok"
+        rates[agent] = metrics["agent_eval_rescue_rate"]
+    assert 0 <= rates["qtable"] <= rates["oracle"] <= 1

@@ -38,7 +38,7 @@ def fast_loop(rng, n_steps, world):
     """The tabular learner's inner loop without the learning (``dzenv.episode``'s episode,
     random actions): returns (episodes, total reward)."""
     grid = np.empty_like(world.fixed_grid)
-    ep = np.zeros(EP_SIZE, np.int64)
+    ep = np.zeros(EP_SIZE + grid.size, np.int64)  # ep_length, inside compiled code
     reset_episode(world, rng, grid, ep)
     episodes, total = 0, 0.0
     for _ in range(n_steps):

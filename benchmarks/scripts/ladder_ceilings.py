@@ -3,7 +3,9 @@ held-out layouts: random play, ``nearest`` (a shortest path to the nearest reach
 ``planner`` (exact for the rescue count on deterministic worlds, ``agents.planner``) with the
 upper bound it proves (``rescue_bounds``), and the exact oracle under both objectives
 (``rescue``: the ceiling; ``return``: the best a reward-maximising learner can do) where its
-plan fits in memory, with its seconds and plan memory per layout.
+plan fits in memory, with its seconds and plan memory per layout. Each world is measured plain
+and with slip, and with ``--deadlines`` with its survivor deadlines too (where the planner,
+which does not model deadlines, and its bound read nan).
 
     python -m benchmarks.scripts.ladder_ceilings --episodes 100 --seed 0
 """
@@ -14,8 +16,10 @@ import argparse
 import sys
 import time
 
+VARIANTS = ("", "slip", "deadlines")
 
-def measure(name: str, slip: bool, n: int, seed: int) -> dict:
+
+def measure(name: str, variant: str, n: int, seed: int) -> dict:
     from agents.base import make_agent
     from agents.oracle import machine_bytes, plan_bytes
     from agents.planner import rescue_bounds
@@ -23,19 +27,22 @@ def measure(name: str, slip: bool, n: int, seed: int) -> dict:
     from dzenv.evaluate import eval_seed, evaluate_agent
     from dzenv.worlds import world
 
-    cfg = world(name, slip=slip)
-    row = {"world": name + ("-slip" if slip else ""), "episodes": n}
-    for agent in ("random", "nearest", "planner"):
+    cfg = world(name, slip=variant == "slip", deadlines=variant == "deadlines")
+    row = {"world": name + (f"-{variant}" if variant else ""), "episodes": n}
+    row["planner"] = row["planner_s"] = row["bound"] = float("nan")
+    agents = ("random", "nearest") if cfg.deadlines else ("random", "nearest", "planner")
+    for agent in agents:
         t = time.process_time()
         row[agent] = evaluate_agent(make_agent(agent, cfg, seed=seed), cfg, n, seed)["rescue_rate"]
         row[f"{agent}_s"] = (time.process_time() - t) / n
-    env, planner, bound = DisasterZoneEnv(**cfg.kwargs()), make_agent("planner", cfg), 0.0
-    for i in range(n):
-        env.reset(seed=eval_seed(seed, i))
-        s = env.get_state()
-        b = rescue_bounds(cfg, s.grid, *s.agent_pos, planner=planner)
-        bound += b["exact"] / b["survivors"] / n
-    row["bound"] = bound
+    if not cfg.deadlines:
+        env, planner, bound = DisasterZoneEnv(**cfg.kwargs()), make_agent("planner", cfg), 0.0
+        for i in range(n):
+            env.reset(seed=eval_seed(seed, i))
+            s = env.get_state()
+            b = rescue_bounds(cfg, s.grid, *s.agent_pos, planner=planner)
+            bound += b["exact"] / b["survivors"] / n
+        row["bound"] = bound
     row["oracle_rescue"] = row["oracle_return"] = row["oracle_return_return"] = float("nan")
     row["oracle_rescue_s"] = row["oracle_rescue_mb"] = float("nan")
     if plan_bytes(cfg) > machine_bytes() / 2:
@@ -59,6 +66,9 @@ def main(argv=None) -> int:
     parser.add_argument("--worlds", nargs="+", default=None,
                         help="world names (dzenv.worlds.WORLDS; default: all)")
     parser.add_argument("--no-slip", action="store_true", help="skip the slip variants")
+    parser.add_argument("--deadlines", action="store_true",
+                        help="also measure the survivor-deadlines variants")
+    parser.add_argument("--no-plain", action="store_true", help="skip the plain worlds")
     args = parser.parse_args(argv)
     from dzenv.worlds import WORLDS
 
@@ -74,9 +84,11 @@ def main(argv=None) -> int:
     print("| world | random | nearest | planner (s) | bound | oracle (return) | "
           "oracle (rescue): ceiling | return-oracle return | oracle s | plan MiB |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    variants = [v for v in VARIANTS if (v != "" or not args.no_plain)
+                and (v != "slip" or not args.no_slip) and (v != "deadlines" or args.deadlines)]
     for name in names:
-        for slip in (False,) if args.no_slip else (False, True):
-            r = measure(name, slip, args.episodes, args.seed)
+        for variant in variants:
+            r = measure(name, variant, args.episodes, args.seed)
             print(f"| {r['world']} | {r['random']:.4f} | {r['nearest']:.4f} | "
                   f"{r['planner']:.4f} ({r['planner_s']:.3f}) | {r['bound']:.4f} | "
                   f"{r['oracle_return']:.4f} | {r['oracle_rescue']:.4f} | "
