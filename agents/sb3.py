@@ -18,7 +18,9 @@ policy on a partial view can loop where a sampled one moves on.
 
 Saved as the policy's ``state_dict`` (``torch.save``) next to ``agent.json``, loaded with
 ``torch.load(..., weights_only=True)``: SB3's own zip restores objects with cloudpickle, which
-can run code from an untrusted file.
+can run code from an untrusted file. ``learn(..., checkpoint=FOLDER)`` keeps a checkpoint there
+every ``checkpoint_every`` steps and, given a folder that holds one, resumes from it
+(``agents.sb3_checkpoint``: what is kept and what is not).
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ from dzenv.plumbing.params import Int, IntList, OneOf, Real, check_int, declared
 from dzenv.wrappers import EGOCENTRIC_CONSTRAINTS, FlatObservation, egocentric_states
 
 WEIGHTS_FILE = "policy.pt"
+# Steps between two checkpoints of a training given a checkpoint folder: about a minute of an
+# 8x8 PPO on one core (2,230-2,940 steps per CPU second, README).
+CHECKPOINT_EVERY = 200_000
 VIEWS = ("egocentric", "flat")
 
 
@@ -66,7 +71,8 @@ class EpisodeStats(gym.Wrapper):
         if terminated or truncated:
             info["episode"] = {"r": self._return, "l": info["steps"],
                                "t": round(time.perf_counter() - self._t0, 6),
-                               "rescued": self._start - info["survivors_left"],
+                               "rescued": self._start - info["survivors_left"]
+                               - info["survivors_lost"],
                                "survivors": self._start, "battery_out": info["battery"] <= 0}
         return obs, reward, terminated, truncated, info
 
@@ -99,14 +105,15 @@ class BudgetBar(BaseCallback):
     ``n_envs`` per step and SB3 runs whole rollouts past the budget, so it ends past its
     total (30,720/30,000); this one counts the same steps, clamped."""
 
-    def __init__(self, budget: int, desc: str):
+    def __init__(self, budget: int, desc: str, done: int = 0):
         super().__init__()
-        self.budget, self.desc, self.bar = int(budget), desc, None
+        self.budget, self.desc, self.done, self.bar = int(budget), desc, int(done), None
 
     def _on_training_start(self) -> None:
         from tqdm.auto import tqdm
 
-        self.bar = tqdm(total=self.budget, desc=self.desc, unit="step", leave=False)
+        self.bar = tqdm(total=self.budget, initial=min(self.done, self.budget), desc=self.desc,
+                        unit="step", leave=False)
 
     def _on_step(self) -> bool:
         self.bar.update(min(self.training_env.num_envs, self.budget - self.bar.n))
@@ -179,14 +186,36 @@ class SB3Agent(Agent):
                 raise ValueError(f"agent {self.name!r}: bad parameter ({exc})") from exc
         return self._model
 
-    def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
+    # Agents whose ``learn`` takes ``checkpoint=`` (the harness passes one for long trainings).
+    checkpoints = True
+
+    def learn(self, budget: int, progress: bool = False, checkpoint: str | Path | None = None,
+              checkpoint_every: int | None = None) -> pd.DataFrame:
+        """Train for ``budget`` steps. With ``checkpoint`` (a folder): resume from the
+        checkpoint there if there is one (a fresh agent only; the budget counts the steps
+        taken before), and save one every ``checkpoint_every`` steps (``CHECKPOINT_EVERY``
+        by default)."""
+        from agents.sb3_checkpoint import CheckpointEvery, load_checkpoint
+
         check_int("budget", budget, 1)
+        checkpoint_every = CHECKPOINT_EVERY if checkpoint_every is None else checkpoint_every
+        check_int("checkpoint_every", checkpoint_every, 1)
         model = self.model
         torch.set_num_threads(1)
-        done_before = len(self._train_env.rows)
-        bar = BudgetBar(budget, self.name) if progress else None
+        done_before, resumed = len(self._train_env.rows), 0
+        if checkpoint is not None and (Path(checkpoint) / "progress.json").is_file():
+            if model.num_timesteps:
+                raise ValueError("a checkpoint resumes into a fresh agent; this one has "
+                                 f"trained {model.num_timesteps} steps already")
+            resumed, done_before = load_checkpoint(self, Path(checkpoint)), 0
+        self.resumed_from_ = resumed  # steps a checkpoint had taken (0: a fresh start)
+        bar = BudgetBar(budget, self.name, resumed) if progress else None
+        callbacks = [c for c in (bar, None if checkpoint is None else CheckpointEvery(
+            self, Path(checkpoint), checkpoint_every)) if c is not None]
         try:
-            model.learn(total_timesteps=int(budget), callback=bar, reset_num_timesteps=False)
+            if budget > resumed:
+                model.learn(total_timesteps=int(budget - resumed), callback=callbacks,
+                            reset_num_timesteps=False)
         finally:  # an interrupted training leaves no bar behind
             if bar is not None:
                 bar.close()

@@ -30,6 +30,8 @@ from benchmarks.config import HarnessError
 from dzenv.plumbing.files import atomic_write, write_json
 
 STAGING = ".staging"
+# Deep agents' training checkpoints, by agent hash, while they train (benchmarks.worker).
+CHECKPOINTS = ".checkpoints"
 MANIFEST = "manifest.json"
 STUDY_FILE = "study.json"
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import pandas as pd
 
-from benchmarks.folder import Cell, commit, link_agent, new_staging, pack, unpack
+from benchmarks.folder import CHECKPOINTS, Cell, commit, link_agent, new_staging, pack, unpack
 from benchmarks.plan import PendingCell, WorkUnit
 from dzenv.plumbing.files import read_json, write_json
 
@@ -136,19 +136,25 @@ def _train_or_load(unit: WorkUnit, env_config, folder: Path, root: Path):
     make_agent(unit.agent, env_config, seed=unit.seed, **unit.agent_params).learn(1)
     warmup = time.perf_counter() - t0
     agent = make_agent(unit.agent, env_config, seed=unit.seed, **unit.agent_params)
+    # An agent that checkpoints (the deep ones) keeps one here while it trains, so that an
+    # interrupted study resumes its training where it stopped; it goes once the agent is saved.
+    checkpoint = root / CHECKPOINTS / unit.agent_hash
+    resumable = getattr(agent, "checkpoints", False)
     t0 = time.perf_counter()
-    curve = agent.learn(unit.budget, progress=unit.progress)
+    curve = agent.learn(unit.budget, progress=unit.progress,
+                        **({"checkpoint": checkpoint} if resumable else {}))
     seconds = time.perf_counter() - t0
     tmp = new_staging(root)
     agent.save(tmp / "agent")
     pd.DataFrame(curve).to_csv(tmp / "curve.csv", index=False)
     training = {"agent_hash": unit.agent_hash, "settings": unit.agent_settings,
                 "training_seconds": seconds, "warmup_seconds": warmup,
-                "budget": unit.budget,
+                "budget": unit.budget, "resumed_from": int(getattr(agent, "resumed_from_", 0)),
                 "budget_unit": agent.budget_unit, "n_episodes": int(len(curve)),
                 "meta": unit.meta}
     write_json(tmp / "training.json", training)
     commit(tmp, folder)
+    shutil.rmtree(checkpoint, ignore_errors=True)
     return agent, training, True
 
 

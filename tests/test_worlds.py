@@ -93,3 +93,13 @@ def test_a_deadlines_smoke_study_runs_whole_and_the_oracle_sees_the_deadlines(tm
         assert metrics["status"] == "ok"
         rates[agent] = metrics["agent_eval_rescue_rate"]
     assert 0 <= rates["qtable"] <= rates["oracle"] <= 1
+
+
+def test_episode_pictures_draw_a_world_and_refuse_an_unknown_one(tmp_path, capsys):
+    from benchmarks.scripts.episode_pictures import main
+
+    assert main(["--worlds", "thesis", "--episode", "1", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "thesis.png").read_bytes()[:4] == b"\x89PNG"
+    assert "held-out episode 1, oracle rescued" in capsys.readouterr().out
+    assert main(["--worlds", "thesis9", "--out", str(tmp_path)]) == 2
+    assert "worlds must be among thesis, battery8" in capsys.readouterr().err
