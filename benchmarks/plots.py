@@ -166,14 +166,25 @@ def heatmap(summary: pd.DataFrame, metric: str, path: Path, title: str) -> Path 
     if ok.empty or metric not in ok.columns:
         return None
     table = ok.pivot_table(index="agent", columns="extractor", values=metric, aggfunc="mean")
-    fig, ax = plt.subplots(figsize=(1.3 * table.shape[1] + 2.5, 0.8 * table.shape[0] + 1.8))
-    image = ax.imshow(table.to_numpy(dtype=float), cmap="viridis", aspect="auto")
+    values = table.to_numpy(dtype=float)
+    finite = values[~np.isnan(values)]
+    # One value (one cell, or all alike) has no scale to show: plain cells, no colour bar.
+    scaled = finite.size > 1 and finite.min() < finite.max()
+    fig, ax = plt.subplots(figsize=(1.3 * table.shape[1] + (2.5 if scaled else 1.5),
+                                    0.8 * table.shape[0] + 1.8))
+    if scaled:
+        image = ax.imshow(values, cmap="viridis", aspect="auto")
+    else:
+        ax.imshow(np.where(np.isnan(values), np.nan, 0.0), cmap="Greys", vmin=-1, vmax=1,
+                  aspect="auto")
     ax.set_xticks(range(table.shape[1]), table.columns)
     ax.set_yticks(range(table.shape[0]), table.index)
-    for (i, j), value in np.ndenumerate(table.to_numpy(dtype=float)):
+    for (i, j), value in np.ndenumerate(values):
         if not np.isnan(value):
-            ax.text(j, i, f"{value:.3g}", ha="center", va="center", color="white", fontsize=9)
-    fig.colorbar(image, ax=ax)
+            ax.text(j, i, f"{value:.3g}", ha="center", va="center",
+                    color="white" if scaled else "black", fontsize=9)
+    if scaled:
+        fig.colorbar(image, ax=ax)
     ax.set_title(title)
     return _save(fig, path)
 
@@ -206,6 +217,8 @@ def rules_vs_fidelity(summary: pd.DataFrame, path: Path) -> Path | None:
         if log_x:
             ax.set_xscale("log")
             ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        else:  # a rule count is a whole number: no tick at "20.5 rules"
+            ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
         ax.set_title(agent, fontsize=10)
         ax.set_xlabel("number of rules")
         ax.grid(alpha=0.3)

@@ -25,6 +25,10 @@ gauges):
   it) among those the agent can still reach in time and the battery affords; ``none`` when
   none has a deadline it can make. Every survivor-seeking concept skips survivors the agent
   cannot reach before their deadline.
+- ``timely_path`` (planned), where survivors have deadlines: among the survivors that
+  ``affordable_path`` could choose (affordable, and reachable before their deadline), the one
+  after which a nearest-first walk (ignoring the battery) still makes the most survivors before
+  their deadlines, the nearer on a tie; ``affordable_path`` itself without deadlines.
 - ``full`` (perceived): the battery is at ``max_battery``.
 - ``bump`` (perceived): the first direction (Up, Down, Left, Right) whose neighbour is the
   border or an obstacle, ``none`` if every neighbour is open; moving there stays put, which on
@@ -63,6 +67,7 @@ CONCEPTS = (
     Feature("safe_path", DIRECTION_LABELS, planned=True),
     Feature("urgent_path", DIRECTION_LABELS, planned=True),
     Feature("reserve", ("no", "yes"), planned=True),
+    Feature("timely_path", DIRECTION_LABELS, planned=True),
 )
 N_CONCEPTS = len(CONCEPTS)
 # What a feature-keyed table may key on: the rules' vocabulary, then the concepts.
@@ -107,6 +112,31 @@ def _chain_length(grid, survivors, k, start, cap, pair, done, used, scratch):
 
 # The deadlines a concept reads where survivors have none.
 NO_DEADLINES = np.zeros(0, dtype=np.int64)
+
+
+@njit(cache=True)
+def _made_after(grid, survivors, k, start, t, deadlines, pair, done, seen, scratch):
+    """Survivors a nearest-first walk makes in time after rescuing survivor ``start`` at step
+    ``t`` (it included), moving on to the nearest one it can still reach before its deadline."""
+    seen[:] = False
+    seen[start] = True
+    cur, made = start, 1
+    while True:
+        _pair_row(grid, survivors, k, cur, pair, done, scratch)
+        best, nxt = FAR, -1
+        for j in range(k):
+            d = pair[cur, j]
+            if seen[j] or d >= FAR or d >= best:
+                continue
+            due = deadlines[survivors[j]]
+            if due == 0 or t + d <= due:
+                best, nxt = d, j
+        if nxt < 0:
+            return made
+        seen[nxt] = True
+        t += best
+        made += 1
+        cur = nxt
 
 
 @njit(cache=True)
@@ -159,6 +189,8 @@ def concept_features(grid, row, col, battery, max_battery, steps, step_limit, de
             if deadlines[survivors[i]] > 0:
                 timed = True
     least = FAR
+    most = 0
+    seen = np.empty(k, dtype=np.bool_)
     for q in range(reached):
         cell = queue[q]
         if grid[cell // n_cols, cell % n_cols] != SURVIVOR:
@@ -186,10 +218,18 @@ def concept_features(grid, row, col, battery, max_battery, steps, step_limit, de
         if spare >= 0 and slack < least:
             least = slack
             out[6] = 2 + first[cell]
+        if spare >= 0 and timed:
+            made = _made_after(grid, survivors, k, i, steps + dist[cell], deadlines, pair, done,
+                               seen, scratch)
+            if made > most:  # survivors come in breadth-first order: the nearer wins ties
+                most = made
+                out[8] = 2 + first[cell]
         if 5 * spare >= dist[cell] + after and out[5] == 0:
             out[5] = 2 + first[cell]
             if not timed:
                 break
+    if not timed:
+        out[8] = out[0]
     return out
 
 

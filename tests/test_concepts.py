@@ -66,7 +66,21 @@ def reference(grid, row, col, battery, max_battery, steps=0, step_limit=0, deadl
             cur = nxt
 
     dist, first, order = distances(grid, (row, col))
-    affordable, spare_level, safe, urgent, least, reserve = 0, 0, 0, 0, far, 0
+    affordable, spare_level, safe, urgent, least, reserve, timely, most = 0, 0, 0, 0, far, 0, 0, 0
+
+    def made_after(x, t):
+        made, cur, left = 1, x, [s for s in survivors if s != x]
+        while True:
+            dist_cur = distances(grid, cur)[0]
+            ok = [s for s in left if s in dist_cur
+                  and (s not in deadlines or t + dist_cur[s] <= deadlines[s])]
+            if not ok:
+                return made
+            nxt = min(ok, key=lambda s: (dist_cur[s], survivors.index(s)))
+            t += dist_cur[nxt]
+            made += 1
+            left.remove(nxt)
+            cur = nxt
     for cell in order:
         if grid[cell] != SURVIVOR or dist[cell] > battery:
             continue
@@ -82,6 +96,10 @@ def reference(grid, row, col, battery, max_battery, steps=0, step_limit=0, deadl
             reserve = int(spare >= (dist[cell] + after) / 5)
         if spare >= 0 and slack < least:
             urgent, least = 2 + first[cell], slack
+        if spare >= 0 and deadlines:
+            made = made_after(cell, steps + dist[cell])
+            if made > most:
+                timely, most = 2 + first[cell], made
         if spare >= (dist[cell] + after) / 5 and not safe:
             safe = 2 + first[cell]
     bump = 0
@@ -94,7 +112,7 @@ def reference(grid, row, col, battery, max_battery, steps=0, step_limit=0, deadl
     time_left = 3 if limit <= 0 else (0 if 4 * left <= limit else 1 if 2 * left <= limit else
                                       2 if 4 * left <= 3 * limit else 3)
     return [affordable, spare_level, int(battery >= max_battery), bump, time_left, safe, urgent,
-            reserve]
+            reserve, timely if deadlines else affordable]
 
 
 @st.composite
@@ -192,9 +210,10 @@ def test_deadlines_by_hand():
 def test_planned_features_are_marked():
     planned = {f.name for f in KEY_VOCABULARY if f.planned}
     assert planned == {"survivor_path", "charger_path", "affordable_path", "spare",
-                       "safe_path", "urgent_path", "reserve"}
+                       "safe_path", "urgent_path", "reserve", "timely_path"}
     assert [f.name for f in CONCEPTS] == ["affordable_path", "spare", "full", "bump",
-                                          "time_left", "safe_path", "urgent_path", "reserve"]
+                                          "time_left", "safe_path", "urgent_path", "reserve",
+                                          "timely_path"]
 
 
 def test_qtable_on_concepts_keys_states_and_round_trips(tmp_path):

@@ -483,3 +483,42 @@ def test_learning_curves_survive_a_machine_without_the_raw_curves(tmp_path):
     assert np.array_equal(first[0], again[0]) and np.allclose(first[1], again[1])
     assert plots.learning_curves(tmp_path, cells, tmp_path / "l.png") is not None
     assert plots.smoothed_curve(tmp_path, "tiny", "qtable", 1) is None
+
+
+def test_a_one_value_heatmap_has_no_colour_bar_and_warns_nothing(tmp_path):
+    import warnings
+
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from benchmarks import plots
+
+    one = pd.DataFrame({"status": ["ok"], "agent": ["qtable"], "extractor": ["tree"],
+                        "valid_pct": [42.0]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert plots.heatmap(one, "valid_pct", tmp_path / "one.png", "t").is_file()
+    two = pd.concat([one, one.assign(extractor="kmeans", valid_pct=10.0)])
+    seen = []
+    real = plt.Figure.colorbar
+    plt.Figure.colorbar = lambda self, *a, **k: seen.append(1) or real(self, *a, **k)
+    try:
+        plots.heatmap(two, "valid_pct", tmp_path / "two.png", "t")
+        plots.heatmap(one, "valid_pct", tmp_path / "one.png", "t")
+    finally:
+        plt.Figure.colorbar = real
+    assert seen == [1]  # the two-value map only
+
+
+def test_the_rules_axis_ticks_whole_numbers(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from benchmarks import plots
+
+    rows = pd.DataFrame({"status": "ok", "agent": "qtable", "extractor": ["tree", "kmeans"],
+                         "n_rules": [20, 21], "fidelity": [0.8, 0.9]})
+    ticks = []
+    monkeypatch.setattr(plt, "close", lambda fig: ticks.extend(fig.axes[0].get_xticks()))
+    plots.rules_vs_fidelity(rows, tmp_path / "r.png")
+    assert ticks and all(float(t).is_integer() for t in ticks)
