@@ -153,3 +153,22 @@ def test_ppo_same_seed_same_network():
     ca, cb = a.learn(512), b.learn(512)
     assert ca.equals(cb)
     np.testing.assert_array_equal(a.action_values(states()), b.action_values(states()))
+
+
+@pytest.mark.parametrize("view", ["egocentric", "flat"])
+def test_deep_agents_see_the_countdowns_where_survivors_have_deadlines(view):
+    cfg = CFG.replace(deadline_min=3, deadline_max=12)
+    agent = make_agent("ppo", cfg, seed=0, n_steps=32, batch_size=64, n_epochs=1, n_envs=2,
+                       view=view)
+    agent.learn(128)
+    env = DisasterZoneEnv(**cfg.kwargs())
+    batch = StateBatch.from_observations([env.reset(seed=i)[0] for i in range(6)])
+    obs = agent.observations(batch)
+    blind = agent.observations(StateBatch(batch.grids, batch.rows, batch.cols,
+                                          batch.batteries, batch.steps))
+    assert obs.shape == (6, agent.model.observation_space.shape[0])
+    # the countdown block is where the two differ, and it holds countdown / deadline_max
+    differ = np.flatnonzero((obs != blind).any(axis=0))
+    assert differ.size and set(np.round(obs[:, differ].ravel() * 12).astype(int)) <= \
+        set(range(0, 13))
+    assert np.isfinite(agent.action_values(batch)).all()

@@ -103,3 +103,14 @@ def test_episode_pictures_draw_a_world_and_refuse_an_unknown_one(tmp_path, capsy
     assert "held-out episode 1, oracle rescued" in capsys.readouterr().out
     assert main(["--worlds", "thesis9", "--out", str(tmp_path)]) == 2
     assert "worlds must be among thesis, battery8" in capsys.readouterr().err
+
+
+def test_a_concept_policy_script_scores_a_concept_and_refuses_a_bad_one(capsys):
+    from benchmarks.scripts.concept_policies import main
+
+    assert main(["--world", "thesis", "--concept", "survivor_path", "--episodes", "20"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("thesis: follow survivor_path, else charge: rescue 0.")
+    assert main(["--concept", "bump"]) == 2
+    assert "--concept among survivor_path, charger_path, affordable_path" in \
+        capsys.readouterr().err
