@@ -168,6 +168,8 @@ def heatmap(summary: pd.DataFrame, metric: str, path: Path, title: str) -> Path 
     table = ok.pivot_table(index="agent", columns="extractor", values=metric, aggfunc="mean")
     values = table.to_numpy(dtype=float)
     finite = values[~np.isnan(values)]
+    if finite.size == 0:  # no cell has the metric: nothing to draw
+        return None
     # One value (one cell, or all alike) has no scale to show: plain cells, no colour bar.
     scaled = finite.size > 1 and finite.min() < finite.max()
     fig, ax = plt.subplots(figsize=(1.3 * table.shape[1] + (2.5 if scaled else 1.5),

@@ -498,6 +498,8 @@ def test_a_one_value_heatmap_has_no_colour_bar_and_warns_nothing(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert plots.heatmap(one, "valid_pct", tmp_path / "one.png", "t").is_file()
+        assert plots.heatmap(one.assign(valid_pct=float("nan")), "valid_pct",
+                             tmp_path / "none.png", "t") is None
     two = pd.concat([one, one.assign(extractor="kmeans", valid_pct=10.0)])
     seen = []
     real = plt.Figure.colorbar
