@@ -24,7 +24,7 @@ from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from agents.tabular import rate_constraints
 from dzenv.batch import StateBatch
 from dzenv.concepts import KEY_NAMES, KEY_VOCABULARY, key_vector, key_vector_batch
-from dzenv.episode import make_world
+from dzenv.episode import NO_DEADLINES, deadlines_of, make_world
 from dzenv.evaluate import EVAL_SEED_BASE
 from dzenv.features import (
     FEATURE_NAMES,
@@ -187,8 +187,8 @@ class QTableAgent(Agent):
         if self.key_view == "features":
             cfg = self.env_config
             steps = max(int(steps), 0)
-            deadlines = np.zeros(0, np.int64) if countdown is None else np.where(
-                np.ravel(countdown) > 0, np.ravel(countdown) + steps, 0).astype(np.int64)
+            deadlines = NO_DEADLINES if countdown is None else \
+                deadlines_of(countdown, steps).ravel()
             vector = (key_vector(grid, int(row), int(col), battery, cfg.max_battery, steps,
                                  cfg.step_limit, deadlines) if self.with_concepts
                       else symbolic_features(grid, int(row), int(col), battery,

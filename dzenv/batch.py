@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dzenv.episode import deadlines_of
 from dzenv.features import symbolic_features_batch
 from dzenv.keys import pack_keys, unpack_keys
 from dzenv.wrappers import flat_encode, flat_size
@@ -113,8 +114,7 @@ class StateBatch:
         n = len(self)
         if self.countdowns is None:
             return np.zeros((n, self.grids[0].size if n else 0), dtype=np.int64)
-        flat = self.countdowns.reshape(n, -1)
-        return np.where(flat > 0, flat + self.known_steps()[:, None], 0)
+        return deadlines_of(self.countdowns.reshape(n, -1), self.known_steps()[:, None])
 
     def observation(self, i: int) -> dict:
         """The base-environment observation of state ``i``."""

@@ -110,10 +110,6 @@ def _chain_length(grid, survivors, k, start, cap, pair, done, used, scratch):
     return total
 
 
-# The deadlines a concept reads where survivors have none.
-NO_DEADLINES = np.zeros(0, dtype=np.int64)
-
-
 @njit(cache=True)
 def _made_after(grid, survivors, k, start, t, deadlines, pair, done, seen, scratch):
     """Survivors a nearest-first walk makes in time after rescuing survivor ``start`` at step
@@ -143,9 +139,9 @@ def _made_after(grid, survivors, k, start, t, deadlines, pair, done, seen, scrat
 def concept_features(grid, row, col, battery, max_battery, steps, step_limit, deadlines):
     """``int64[N_CONCEPTS]``, in ``CONCEPTS`` order (the values' indices), for a state after
     ``steps`` steps of an episode limited to ``step_limit`` (0: no limit); ``deadlines``: the
-    cells' deadlines as step counts (0: none; ``NO_DEADLINES`` where the world has none), as
-    ``dzenv.episode`` keeps them. The survivors' chains are searched only as far as the
-    answer needs (a few breadth-first searches)."""
+    cells' deadlines as step counts (0: none; ``dzenv.episode.NO_DEADLINES`` where the world
+    has none), as ``dzenv.episode`` keeps them. The survivors' chains are searched only as far
+    as the answer needs (a few breadth-first searches)."""
     n_rows, n_cols = grid.shape
     n = n_rows * n_cols
     out = np.zeros(N_CONCEPTS, dtype=np.int64)

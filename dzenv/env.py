@@ -17,6 +17,8 @@ from dzenv.episode import (
     EP_LOST,
     EP_ROW,
     EP_STEPS,
+    countdown_of,
+    deadlines_of,
     ep_length,
     make_world,
     pack_world,
@@ -27,13 +29,6 @@ from dzenv.episode import (
 from dzenv.layout import format_grid
 from dzenv.render import render_rgb
 from dzenv.world import SURVIVOR, needs_draw
-
-
-def countdown_grid(deadlines: np.ndarray, steps: int, shape) -> np.ndarray:
-    """Each cell's steps left before its survivor is lost (0: none), from the absolute
-    deadlines of ``dzenv.episode``'s ``ep`` (0: none) after ``steps`` steps."""
-    d = np.asarray(deadlines, dtype=np.int64).reshape(shape)
-    return np.where(d > 0, np.maximum(d - steps, 0), 0)
 
 
 @dataclass
@@ -304,8 +299,8 @@ class DisasterZoneEnv(gym.Env):
         start_episode(self._world, self._grid, self._ep, r, c)
         self._ep[EP_BATTERY], self._ep[EP_STEPS] = battery, steps
         if countdown is not None:
-            live = (countdown > 0) & (grid == SURVIVOR)
-            self._ep[EP_DEADLINES:] = np.where(live, countdown + steps, 0).ravel()
+            self._ep[EP_DEADLINES:] = deadlines_of(np.where(grid == SURVIVOR, countdown, 0),
+                                                   steps).ravel()
         self._started = True
 
     # --- Gymnasium API -------------------------------------------------------------------
@@ -342,8 +337,7 @@ class DisasterZoneEnv(gym.Env):
         return render_rgb(self._grid, self._agent_pos, battery, self.config.max_battery)
 
     def _countdown(self) -> np.ndarray:
-        return countdown_grid(self._ep[EP_DEADLINES:], int(self._ep[EP_STEPS]),
-                              self._grid.shape)
+        return countdown_of(self._ep[EP_DEADLINES:], int(self._ep[EP_STEPS]), self._grid.shape)
 
     def _obs(self) -> dict:
         obs = {

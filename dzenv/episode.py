@@ -54,6 +54,24 @@ def ep_length(n_rows: int, n_cols: int) -> int:
     """The length of an episode's ``ep`` array on an ``n_rows x n_cols`` grid."""
     return EP_SIZE + n_rows * n_cols
 
+
+# What the encoders and concepts read as the deadlines where survivors have none.
+NO_DEADLINES = np.zeros(0, dtype=np.int64)
+
+
+def deadlines_of(countdown, steps) -> np.ndarray:
+    """Deadlines as step counts, ``ep[EP_DEADLINES:]``'s form (0: none), from countdowns (steps
+    left, 0: none) seen after ``steps`` steps; ``steps`` broadcasts against ``countdown``."""
+    count = np.asarray(countdown, dtype=np.int64)
+    return np.where(count > 0, count + steps, 0)
+
+
+def countdown_of(deadlines, steps: int, shape) -> np.ndarray:
+    """The inverse of ``deadlines_of``: each cell's steps left before its survivor is lost
+    (0: none), as an ``shape`` grid, after ``steps`` steps."""
+    d = np.asarray(deadlines, dtype=np.int64).reshape(shape)
+    return np.where(d > 0, np.maximum(d - steps, 0), 0)
+
 # ``fixed_grid`` is the fixed layout's grid, or a blank one of the right shape when layouts are
 # sampled (``use_fixed`` False). ``rewards`` is ``(move, obstacle, rescue)``.
 World = namedtuple("World", "fixed_grid fixed_row fixed_col use_fixed n_obstacles n_survivors "

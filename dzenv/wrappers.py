@@ -15,6 +15,7 @@ from gymnasium import spaces
 from numba import njit
 
 from dzenv.config import NO_STEP_LIMIT
+from dzenv.episode import NO_DEADLINES, deadlines_of
 from dzenv.features import BATTERY_LABELS, FEATURES, Feature, battery_level, symbolic_features
 from dzenv.keys import key_space_size, pack_key
 from dzenv.plumbing.params import Int, OneOf
@@ -176,10 +177,6 @@ def egocentric_size(radius: int, max_battery: int, max_steps: int | None,
     return (4 + int(deadline_max > 0)) * width * width + max_battery + 2 + n_time
 
 
-# The deadlines an encoder reads where survivors have none.
-NO_DEADLINES = np.zeros(0, dtype=np.int64)
-
-
 @njit(cache=True)
 def egocentric_encode(out, grid, row, col, battery, steps, radius, max_battery, max_steps,
                       time_scalar, time_levels, deadlines, deadline_max):
@@ -333,6 +330,6 @@ class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
     def _deadlines(self, obs):
         if "countdown" not in obs:
             return NO_DEADLINES, 0
-        count = np.asarray(obs["countdown"], dtype=np.int64).ravel()
         steps = int(self.env.unwrapped.steps_taken)
-        return np.where(count > 0, count + steps, 0), self.env.unwrapped.config.deadline_max
+        return deadlines_of(obs["countdown"], steps).ravel(), \
+            self.env.unwrapped.config.deadline_max

@@ -8,13 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dzenv.concepts import (
-    CONCEPTS,
-    KEY_VOCABULARY,
-    NO_DEADLINES,
-    concept_features,
-    key_vector,
-)
+from dzenv.concepts import CONCEPTS, KEY_VOCABULARY, concept_features, key_vector
+from dzenv.episode import NO_DEADLINES
 from dzenv.features import DIRECTION_LABELS, FEATURES, symbolic_features
 from dzenv.world import CHARGER, OBSTACLE, SURVIVOR, sample_layout
 
