@@ -311,6 +311,11 @@ def _named_world(env: dict) -> dict:
     return {**WORLDS[name].kwargs(), **rest}
 
 
+def preset_env(name: str) -> dict:
+    """A preset's environment settings, its named world expanded: ``EnvConfig(**)``-ready."""
+    return _no_limit(_named_world(get_preset(name).get("env", {})))
+
+
 def _no_limit(env: dict) -> dict:
     """TOML has no null: ``max_steps = "none"`` in a preset means no step limit (None)."""
     steps = env.get("max_steps")

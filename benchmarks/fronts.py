@@ -152,9 +152,11 @@ def plot_fronts(summary: pd.DataFrame, path: Path) -> Path:
             ax.set_ylabel(label)
             n = int(summary[summary["agent"] == agent]["n_seeds"].min())
             ax.set_title(f"{agent}: {label} ({n} seed{'s' if n != 1 else ''})", fontsize=10)
-            if i == 0 and j == 0:
-                ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
+    # One legend beneath the panels: inside an axes it covered the fronts.
+    handles, labels = fig.axes[0].get_legend_handles_labels() if fig.axes else ([], [])
+    fig.legend(handles, labels, loc="lower center", ncol=max(len(labels), 1), fontsize=9,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.05 if len(agents) == 1 else 0.03, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110)

@@ -128,16 +128,19 @@ def learning_curves(out: Path, cells: list[Cell], path: Path,
             colour, style = styles[label]
             ax.axhline(level, color=colour, linestyle=style, lw=1.2,
                        label=f"{label}, held-out: {level:.0f}")
-        if levels:
-            ax.legend(fontsize=6.5, loc="lower right")
         ax.set_title(f"{key[1]} ({band_label(len(curves))})", fontsize=9)
         ax.set_xlabel("episode")
         ax.set_ylabel("return (moving mean)")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
+    # One legend beneath the panels: inside an axes it sat on the curves it explains.
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
+               frameon=False)
     fig.suptitle("Learning curves (mean over seeds)", fontsize=11)
-    return _save(fig, path)
+    fig.tight_layout(rect=(0, 0.06 if n_rows == 1 else 0.03, 1, 1))
+    return _save(fig, path, layout=False)
 
 
 def validity_bars(summary: pd.DataFrame, path: Path) -> Path | None:

@@ -311,6 +311,11 @@ def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
     write_text(paths["comparison_md"], table)
     figures = plots.make_all(out, summary, cells)
     paths.update(figures)
+    from benchmarks.verdict import study_verdict, verdict_markdown, verdict_records
+
+    verdicts = study_verdict(summary, comp, out, seed=seed)
+    paths["verdict"] = out / "verdict.json"
+    write_text(paths["verdict"], json.dumps(verdict_records(verdicts), indent=1))
 
     study = read_json(out / STUDY_FILE)
     runs = study.get("runs", []) if isinstance(study, dict) else []
@@ -320,6 +325,7 @@ def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
              f"Made by (every run into this folder, oldest first):\n\n```\n{commands}\n```\n",
              f"{len(summary)} cells: {n_ok} finished, {n_bad} failed or missing. Environment: "
              f"`{json.dumps(config['env'], sort_keys=True)}`.\n",
+             "## Verdict\n", verdict_markdown(verdicts),
              "## Comparison\n", table, ceiling_line(summary),
              "## Glossary\n", glossary_markdown(columns)]
     thesis = thesis_rows(summary, config, out)
@@ -352,4 +358,53 @@ def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
                  "with its IQM `_iqm` and `_low`/`_high` bounds, `interval` saying which kind). "
                  "Cells: `cells/<preset>/<agent>/<extractor>/seed<k>/`.\n")
     write_text(paths["report"], "\n".join(parts))
+    from benchmarks.site import write_site
+
+    paths["site"] = write_site(out, summary, comp, verdict_records(verdicts), config, commands,
+                               thesis, GLOSSARY)
     return paths
+
+
+def build_site(out: Path, seed: int = 0) -> Path:
+    """The site of a study folder from its cells as they are (``--html``): its tables, verdict
+    and pages, without touching report.md or the plots."""
+    from benchmarks.folder import STUDY_FILE, cells_on_disk
+    from benchmarks.site import write_site
+    from benchmarks.verdict import study_verdict, verdict_records
+    from dzenv.plumbing.files import read_json
+
+    out = Path(out)
+    study = read_json(out / STUDY_FILE) if (out / STUDY_FILE).is_file() else None
+    if not isinstance(study, dict) or not (out / "cells").is_dir():
+        raise ValueError(f"{out} is not a study folder (no {STUDY_FILE} and cells/ in it)")
+    summary = load_summary(out, cells_on_disk(out))
+    comp = comparison(summary, seed=seed)
+    config = study.get("settings", {})
+    commands = "\n".join(shlex.join(c) for c in study.get("runs", []))
+    verdicts = study_verdict(summary, comp, out, seed=seed)
+    return write_site(out, summary, comp, verdict_records(verdicts), config, commands,
+                      thesis_rows(summary, config, out) if "preset" in config else None,
+                      GLOSSARY)
+
+
+def main(argv=None) -> int:
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.report",
+        description="Rebuild a study folder's static web site (STUDY/site/index.html) from its "
+                    "cells, fronts and plots; it opens from the file system, offline.")
+    ap.add_argument("--html", required=True, metavar="STUDY", help="the study folder")
+    args = ap.parse_args(argv)
+    try:
+        index = build_site(Path(args.html))
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"site: {index}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -175,6 +175,10 @@ def run(args, command: list[str]) -> int:
     everything = list(dict.fromkeys([*cells_on_disk(out), *cells]))
     paths = write_report(out, everything, config.as_dict(), command, skipped=skipped)
     if not args.quiet:
+        from benchmarks.verdict import read_verdict_lines
+
+        for line in read_verdict_lines(paths["verdict"]):
+            print(line, file=sys.stderr)
         print(study.summary(time.monotonic() - started, paths["report"]), file=sys.stderr)
     failed = sum(1 for c in cells if not (c.folder(out) / "metrics.json").is_file())
     return 1 if failed else 0

@@ -20,6 +20,7 @@ obstacle) therefore comes back as a different key. Everything else round-trips e
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -366,13 +367,165 @@ def _examples_text(rule: Rule, n_rows: int, n_cols: int, n: int) -> str:
     return head + "\n".join(lines) + "\n"
 
 
-def to_readable(ruleset: RuleSet, examples: int = 3) -> str:
+def readable_header(ruleset: RuleSet) -> str:
+    """The comment line that makes readable text self-describing: ``read_readable`` takes
+    the grid shape and battery from it."""
+    return (f"# dzrules rules: {ruleset.n_rows}x{ruleset.n_cols} grid, battery "
+            f"{ruleset.max_battery}; the first rule that fires decides\n")
+
+
+def to_readable(ruleset: RuleSet, examples: int = 3, header: bool = True) -> str:
     """One line per rule, in decision-list order (the first rule that fires decides). An
     exact-state rule is followed by up to ``examples`` of its states drawn as grids (A the
-    agent), since "one of 1317 listed states" alone says nothing about them."""
-    out = []
+    agent), since "one of 1317 listed states" alone says nothing about them. ``header``
+    starts with ``readable_header``'s comment line."""
+    out = [readable_header(ruleset)] if header else []
     for r in ruleset.rules:
         out.append(rule_text(r) + "\n")
         if r.is_exact:
             out.append(_examples_text(r, ruleset.n_rows, ruleset.n_cols, examples))
     return "".join(out)
+
+
+# --- readable text: reading -----------------------------------------------------------------
+_HEADER = re.compile(r"#\s*dzrules rules:\s*(\d+)x(\d+) grid, battery (\d+)")
+_RULE = re.compile(r"IF\s+(?P<cond>.*?)\s+THEN\s+(?P<action>\w+)\s*(?:\((?P<stats>[^)]*)\))?\s*$")
+_EXACT = re.compile(r"state is one of (\d+) listed states?")
+_EXAMPLE = re.compile(r"e\.g\. \(|[.XSCA ]+$")
+_STAT = re.compile(r"(support|confidence|PM|NM|IG)\s+(-?[0-9.eE+-]+|nan)")
+
+
+def _parse_predicate(text: str, n: int) -> Predicate:
+    if " in " in text:
+        feature, _, rest = text.partition(" in ")
+        rest = rest.strip()
+        if not (rest.startswith("{") and rest.endswith("}")):
+            raise RuleFormatError(f"expected 'FEATURE in {{a, b}}', got {text!r}", n)
+        values = tuple(v.strip() for v in rest[1:-1].split(",") if v.strip())
+    elif "=" in text:
+        feature, _, value = text.partition("=")
+        values = (value.strip(),)
+    else:
+        raise RuleFormatError(f"expected 'FEATURE = value' or 'FEATURE in {{a, b}}', got "
+                              f"{text!r}", n)
+    try:
+        return Predicate(feature.strip(), values)
+    except ValueError as exc:  # unknown feature or value: the message lists the known ones
+        raise RuleFormatError(str(exc), n) from None
+
+
+def _parse_rule_line(s: str, n: int, index: int, exact_source: RuleSet | None) -> Rule:
+    m = _RULE.match(s)
+    if m is None:
+        raise RuleFormatError(f"expected 'IF <condition> THEN <action> [(support N, ...)]', "
+                              f"got {s!r}", n)
+    action = m["action"]
+    if action not in ACTION_NAMES:
+        raise RuleFormatError(f"unknown action {action!r}; allowed: {', '.join(ACTION_NAMES)}",
+                              n)
+    stats = {k: float(v) for k, v in _STAT.findall(m["stats"] or "")}
+    support = int(stats.pop("support", 0))
+    confidence = stats.pop("confidence", 0.0)
+    cond = m["cond"].strip()
+    exact = _EXACT.fullmatch(cond)
+    if exact:
+        # The readable text names how many states an exact rule lists, not which: they come
+        # from the rule set it was written from (the cell's rules.json), rule for rule.
+        count = int(exact[1])
+        source = (exact_source.rules[index] if exact_source is not None
+                  and index < len(exact_source.rules) else None)
+        if source is None or not source.is_exact or len(source.states) != count:
+            raise RuleFormatError(
+                f"rule {index + 1} lists {count} exact states, which readable text does not "
+                "hold; read rules.json or rules.txt instead (or keep this file beside the "
+                "rules.json it was written from)", n)
+        return Rule(ACTION_NAMES.index(action), states=source.states, support=support,
+                    confidence=confidence, stats=stats)
+    preds = () if cond == "TRUE" else tuple(
+        _parse_predicate(part, n) for part in re.split(r"\s+AND\s+", cond))
+    return Rule(ACTION_NAMES.index(action), predicates=preds, support=support,
+                confidence=confidence, stats=stats)
+
+
+def parse_readable(text: str, n_rows: int | None = None, n_cols: int | None = None,
+                   max_battery: int | None = None, exact_source: RuleSet | None = None
+                   ) -> RuleSet:
+    """Read ``to_readable``'s text back, perhaps edited by hand: one ``IF ... THEN ...`` line a
+    rule, ``#`` comments, indented example grids skipped. The header comment gives the shape
+    and battery; arguments given override it. A trailing ``IF TRUE`` rule is the default rule.
+    Exact-state rules take their states from ``exact_source`` (see ``_parse_rule_line``)."""
+    rules: list[Rule] = []
+    shape: list[int | None] = [n_rows, n_cols, max_battery]
+    last = 0
+    for n, raw in enumerate(text.splitlines(), start=1):
+        s = raw.strip()
+        if not s or (raw[:1].isspace() and _EXAMPLE.match(s)):
+            continue  # blank, or the example grids under an exact rule
+        if s.startswith("#"):
+            m = _HEADER.match(s)
+            if m:
+                shape = [v if v is not None else int(h)
+                         for v, h in zip(shape, m.groups(), strict=True)]
+            continue
+        rules.append(_parse_rule_line(s, n, len(rules), exact_source))
+        last = n
+    if not rules:
+        raise RuleFormatError("no rules found: expected lines 'IF <condition> THEN <action>'",
+                              last or None)
+    if None in shape:
+        raise RuleFormatError("no '# dzrules rules: HxW grid, battery B' header: give the "
+                              "grid shape and battery")
+    if not rules[-1].is_exact and not rules[-1].predicates:
+        rules[-1].stats["default"] = True
+    return RuleSet(rules, int(shape[0]), int(shape[1]), int(shape[2]),
+                   meta={"source": "readable-text"})
+
+
+RULE_FORMATS = ("json", "readable", "thesis")
+
+
+def sniff_format(text: str) -> str:
+    """Which of ``RULE_FORMATS`` a rule file's text is in, from its first meaningful line."""
+    for raw in text.splitlines():
+        s = raw.strip()
+        if not s or (s.startswith("#") and not s.startswith("#!")):
+            if s.startswith("# dzrules rules:"):
+                return "readable"
+            continue
+        if s.startswith("{"):
+            return "json"
+        if s == "IF":
+            return "thesis"
+        if s.startswith("IF "):
+            return "readable"
+        raise RuleFormatError(f"not a rule file: expected a JSON document, 'IF' (thesis "
+                              f"text) or 'IF <condition> THEN <action>', got {s[:60]!r}")
+    raise RuleFormatError("empty rule file")
+
+
+MAX_RULE_FILE_BYTES = 2 * 2**30  # a rule file is read whole (but thesis text streams)
+
+
+def read_rule_file(path: str | Path, n_rows: int | None = None, n_cols: int | None = None,
+                   max_battery: int | None = None, exact_source: RuleSet | None = None
+                   ) -> RuleSet:
+    """Any rule file the project writes (``rules.json``, ``rules_readable.txt``, the thesis's
+    ``rules.txt``), perhaps edited by hand; a ``RuleFormatError`` names the line at fault.
+    Thesis text holds no battery: ``max_battery`` (default 20) supplies it."""
+    path = Path(path)
+    with open(path, "rb") as fh:
+        head = fh.read(4096).decode("utf-8", errors="replace")
+    fmt = sniff_format(head if head.strip() else "")
+    if fmt == "thesis":
+        return read_thesis_file(path, n_rows, n_cols,
+                                20 if max_battery is None else max_battery)
+    if path.stat().st_size > MAX_RULE_FILE_BYTES:
+        raise RuleFormatError(f"{path.stat().st_size} bytes is more than this reader takes "
+                              f"({MAX_RULE_FILE_BYTES})")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise RuleFormatError("not UTF-8 text") from None
+    if fmt == "json":
+        return from_json(text)
+    return parse_readable(text, n_rows, n_cols, max_battery, exact_source)

@@ -23,6 +23,8 @@ from extractors.ruleset import RuleSet
 _COLOURS = {"empty": "#ffffff", "obstacle": "#4d4d4d", "survivor": "#e4572e",
             "charger": "#f3c623", "wall": "#111111"}
 _GRID_COLOURS = ("#ffffff", "#4d4d4d", "#e4572e", "#f3c623")  # by grid code
+_INK = ("#222222", "#ffffff", "#ffffff", "#222222")  # a symbol's colour on each: legible
+MAX_DRAWN = 64  # rules pictured; a larger set pictures the 64 with the most support
 # Neighbourhood features and their (row, col) offset from the agent.
 _CELLS = {"up": (-1, 0), "down": (1, 0), "left": (0, -1), "right": (0, 1), "here": (0, 0)}
 _ARROWS = {0: (0, -0.38), 1: (0, 0.38), 2: (-0.38, 0), 3: (0.38, 0)}  # (dx, dy), y downwards
@@ -53,7 +55,7 @@ def _cell(ax, x, y, values):
     colour = _COLOURS[values[0]] if len(values) == 1 else "#dfe7f2"
     ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, facecolor=colour, edgecolor="#555555"))
     if len(values) > 1:
-        ax.text(x, y, "|".join(v[:2] for v in values), ha="center", va="center", fontsize=6)
+        ax.text(x, y, "|".join(v[:2] for v in values), ha="center", va="center", fontsize=8)
 
 
 def _arrow(ax, x, y, action):
@@ -66,7 +68,7 @@ def _predicate_panel(ax, rule):
     by_feature = {p.feature: p.values for p in rule.predicates}
     for name, (dr, dc) in _CELLS.items():
         _cell(ax, 1 + dc, 1 + dr, by_feature.get(name))
-    ax.text(1, 1, "A", ha="center", va="center", fontsize=9, fontweight="bold", alpha=0.35)
+    ax.text(1, 1, "A", ha="center", va="center", fontsize=10, fontweight="bold", alpha=0.45)
     _arrow(ax, 1, 1, rule.action)
     others = [_condition(p) for p in rule.predicates if p.feature not in _CELLS]
     return others
@@ -86,28 +88,40 @@ def _exact_panel(ax, rule, n_rows, n_cols):
                                    facecolor=_GRID_COLOURS[grid[r, c]], edgecolor="#555555"))
             if grid[r, c]:
                 ax.text(c * scale, r * scale, CELL_SYMBOLS[grid[r, c]], ha="center",
-                        va="center", fontsize=6, color="#888888")
+                        va="center", fontsize=8, fontweight="bold", color=_INK[grid[r, c]])
     x, y = col * scale, row * scale
-    ax.text(x, y, "A", ha="center", va="center", fontsize=8, fontweight="bold", alpha=0.4)
+    ax.text(x, y, "A", ha="center", va="center", fontsize=10, fontweight="bold",
+            color="#1f6fb4", alpha=0.6)
     _arrow(ax, x, y, rule.action)
     return [f"1 of {len(rule.states)} states"]
 
 
-def plot_rules(ruleset: RuleSet, path: str | Path, max_rules: int = 16,
+def drawn_rules(ruleset: RuleSet, max_rules: int = MAX_DRAWN) -> list[int]:
+    """Indices of the rules a picture shows: all of them up to ``max_rules``, else the
+    ``max_rules`` with the most support, kept in decision-list order."""
+    n = len(ruleset.rules)
+    if n <= max_rules:
+        return list(range(n))
+    by_support = sorted(range(n), key=lambda i: (-ruleset.rules[i].support, i))[:max_rules]
+    return sorted(by_support)
+
+
+def plot_rules(ruleset: RuleSet, path: str | Path, max_rules: int = MAX_DRAWN,
                title: str | None = None) -> Path:
-    """Draw the first ``max_rules`` rules (and say how many more there are); written
-    atomically."""
+    """Draw every rule up to ``max_rules`` (a larger set: the ``max_rules`` with the most
+    support, numbered by their place in the list, and say so); written atomically."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    rules = ruleset.rules[:max_rules]
-    n = max(len(rules), 1)
-    n_cols = min(4, n)
+    shown = drawn_rules(ruleset, max_rules)
+    n = max(len(shown), 1)
+    n_cols = min(4 if n <= 16 else 8, n)
     n_rows = -(-n // n_cols)
-    fig = Figure(figsize=(2.8 * n_cols, 3.5 * n_rows + 0.6))
+    fig = Figure(figsize=(2.6 * n_cols, 3.3 * n_rows + 0.7))
     FigureCanvasAgg(fig)
-    for i, rule in enumerate(rules):
-        ax = fig.add_subplot(n_rows, n_cols, i + 1)
+    for k, i in enumerate(shown):
+        rule = ruleset.rules[i]
+        ax = fig.add_subplot(n_rows, n_cols, k + 1)
         if rule.is_exact:
             others = _exact_panel(ax, rule, ruleset.n_rows, ruleset.n_cols)
         else:
@@ -119,21 +133,21 @@ def plot_rules(ruleset: RuleSet, path: str | Path, max_rules: int = 16,
         head = f"{i + 1}. {ACTION_NAMES[rule.action]}"
         if not rule.is_exact and not rule.predicates:
             head += " (default)" if i == len(ruleset.rules) - 1 else " (always)"
-        ax.set_title(head, fontsize=9)
+        ax.set_title(head, fontsize=10)
         foot = others[:4] + ([f"+{len(others) - 4} more"] if len(others) > 4 else [])
         foot.append(f"support {int(rule.support)}, conf. {rule.confidence:.2f}")
-        ax.text(1, 2.65, "\n".join(foot), ha="center", va="top", fontsize=6.5)
-    more = len(ruleset.rules) - len(rules)
+        ax.text(1, 2.65, "\n".join(foot), ha="center", va="top", fontsize=8)
+    more = len(ruleset.rules) - len(shown)
     heading = title or f"{len(ruleset.rules)} rules (first rule that fires decides)"
     if more:
-        heading += f"; {more} more not drawn"
-    fig.suptitle(heading, fontsize=10)
+        heading += (f"; the {len(shown)} with the most support drawn, {more} more in "
+                    "rules_readable.txt")
+    fig.suptitle(heading, fontsize=12)
     fig.text(0.5, 0.005, "cells: white empty, grey obstacle, red survivor, yellow charger, black "
              "wall; pale blue: any of the values named (initials); dotted: any value",
-             ha="center", va="bottom", fontsize=7, color="#444444")
+             ha="center", va="bottom", fontsize=9, color="#444444")
     fig.tight_layout(rect=(0, 0.02, 1, 0.97))
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=110)
+        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=90 if n > 16 else 110)
     return path
-

@@ -379,10 +379,16 @@ class RuleValidator(Declared):
                                max_episode_steps=self.step_cap)
 
     def score(self, ruleset: RuleSet, agent, experience=None,
-              extraction_seconds: float | None = None, *, policy: bool = True) -> dict:
+              extraction_seconds: float | None = None, *, policy: bool = True,
+              agent_policy: bool = True) -> dict:
         """One flat record (``RECORD_KEYS``, str -> float/int). ``policy=False`` skips the
-        episode evaluations (their keys are then NaN), for quick looks."""
-        states, agent_actions, weights, agent_eval = self._agent_data(agent, need_eval=policy)
+        episode evaluations (their keys are then NaN), for quick looks; ``agent_policy=False``
+        skips the agent's own (its ``agent_*`` keys NaN), for a caller that has them."""
+        states, agent_actions, weights, agent_eval = self._agent_data(
+            agent, need_eval=policy and agent_policy)
+        if agent_eval is None:
+            agent_eval = dict.fromkeys(("mean_return", "rescue_rate", "success_rate",
+                                        "explore_rescue_rate"), math.nan)
         both = {o: validity(ruleset, self.env_config, states=states, order=o,
                             reachable=o == self.order) for o in ORDERS}
         v = both[self.order]

@@ -41,3 +41,16 @@ def plugin(tmp_path_factory):
         os.environ.pop("PYTHONPATH", None)
     else:
         os.environ["PYTHONPATH"] = old_env
+
+
+@pytest.fixture(scope="session")
+def tiny_study(tmp_path_factory):
+    """A finished tiny study with its floor, baseline and ceiling (random, nearest, oracle)
+    beside qtable, two extractors and two seeds: the site and the workbench read it."""
+    from benchmarks.run import main
+
+    out = tmp_path_factory.mktemp("tiny-study")
+    assert main(["--preset", "tiny", "--agent", "random", "nearest", "qtable", "oracle",
+                 "--extractor", "tree", "kmeans", "--seeds", "0", "1", "--quiet",
+                 "--out", str(out)]) == 0
+    return out

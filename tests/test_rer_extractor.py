@@ -74,7 +74,7 @@ def test_offline_end_to_end_through_validator_and_formats(trained):
     back = from_json(to_json(rules))
     assert [(r.action, r.predicates, r.stats) for r in back.rules] == \
         [(r.action, r.predicates, r.stats) for r in rules.rules]
-    line = to_readable(rules).splitlines()[0]
+    line = to_readable(rules, header=False).splitlines()[0]
     assert ", PM " in line and ", IG " in line
     # Same experience, same rules; a cap replays fewer transitions.
     again = make_extractor("rer").fit(exp).rules_
@@ -139,8 +139,8 @@ def test_online_rules_of_a_two_level_agent():
 def test_text_of_a_ruleset(trained):
     _, exp = trained
     rules = make_extractor("rer").fit(exp).rules_
-    assert to_readable(rules).count("\n") == len(rules)
-    assert "PM " in to_readable(rules).splitlines()[0]
+    assert to_readable(rules).count("\n") == len(rules) + 1  # the header line
+    assert "PM " in to_readable(rules).splitlines()[1]
 
 
 @pytest.mark.skipif(not (ROOT / "benchmarks" / "run.py").is_file(),

@@ -39,3 +39,19 @@ def test_plot_rules_failure_leaves_nothing(tmp_path):
     with pytest.raises(ValueError):
         plot_rules(_ruleset(), tmp_path / "rules.unknownformat")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_rule_up_to_64_is_drawn_and_a_larger_set_draws_its_best_supported():
+    from extractors.pictures import MAX_DRAWN, drawn_rules
+
+    assert drawn_rules(_ruleset(30)) == list(range(33))  # 32 rules + default: all of them
+    rs = _ruleset(100)
+    for i, rule in enumerate(rs.rules):
+        rule.support = 1000 - i if i % 2 else i  # odd rules carry the most support
+    shown = drawn_rules(rs)
+    assert len(shown) == MAX_DRAWN and shown == sorted(shown)
+    odd = [i for i in range(len(rs.rules)) if i % 2]
+    evens = [i for i in shown if not i % 2]
+    # The best supported (every odd rule, then the even ones with most), in list order.
+    assert set(odd) <= set(shown) and evens == list(range(len(rs.rules) - 1, -1, -2))[::-1][
+        -len(evens):]

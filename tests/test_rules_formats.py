@@ -1,6 +1,7 @@
 """Rule files: the thesis's text format (parser errors with line numbers), JSON, readable text."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -10,7 +11,9 @@ from dzenv.layout import parse_map
 from extractors.formats import (
     RuleFormatError,
     from_json,
+    parse_readable,
     parse_thesis_text,
+    read_rule_file,
     read_rules_json,
     read_thesis_file,
     rule_text,
@@ -205,6 +208,7 @@ def test_readable_text():
     rs = mixed_ruleset()
     lines = to_readable(rs).splitlines()
     assert lines == [
+        "# dzrules rules: 2x2 grid, battery 17; the first rule that fires decides",
         "IF up = obstacle AND survivor = left THEN Left (support 1234, confidence 0.97)",
         "IF right in {empty, charger} THEN Up (support 5, confidence 0.33)",
         "IF state is one of 2 listed states THEN Right (support 2, confidence 0.50)",
@@ -214,7 +218,7 @@ def test_readable_text():
         "IF TRUE THEN Down (support 7, confidence 0.00)",
     ]
     # Without examples, one line per rule; with one, an evenly spread pick is named "1 of 2".
-    assert len(to_readable(rs, examples=0).splitlines()) == 4
+    assert len(to_readable(rs, examples=0, header=False).splitlines()) == 4
     assert "    e.g. (1 of 2):" in to_readable(rs, examples=1).splitlines()
     assert rule_text(Rule(0, states=[1])).startswith("IF state is one of 1 listed state THEN")
     assert text_lines(rs) == 3 + 6 + 2 * 3
@@ -235,3 +239,65 @@ def test_atomic_path_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_p
         a.write_bytes(b"first")
         b.write_bytes(b"second")
     assert target.read_bytes() == b"first" and sorted(tmp_path.iterdir()) == [target]
+
+
+def test_readable_text_reads_back_what_it_wrote():
+    rs = mixed_ruleset()
+    back = parse_readable(to_readable(rs), exact_source=rs)
+    assert (back.n_rows, back.n_cols, back.max_battery) == (2, 2, 17)
+    assert [(r.action, r.predicates) for r in back.rules] == \
+        [(r.action, r.predicates) for r in rs.rules]
+    assert np.array_equal(back.rules[2].states, rs.rules[2].states)
+    assert back.rules[0].support == 1234 and back.rules[0].confidence == 0.97
+    assert back.default is back.rules[-1]  # a trailing IF TRUE is the default rule
+
+
+def test_readable_text_edited_by_hand():
+    text = ("# dzrules rules: 4x4 grid, battery 20\n"
+            "# my edit: go up when a survivor is up\n"
+            "IF survivor = up THEN Up\n"
+            "  IF battery in {critical, low} AND charger_path = left THEN Left (support 3)\n"
+            "IF TRUE THEN Down\n")
+    rs = parse_readable(text)
+    assert [r.action for r in rs.rules] == [0, 2, 1]
+    assert rs.rules[1].predicates == (Predicate("battery", ("critical", "low")),
+                                      Predicate("charger_path", ("left",)))
+    assert rs.rules[1].support == 3 and rs.default is rs.rules[2]
+
+
+@pytest.mark.parametrize("line, fragment", [
+    ("IF survivor = up THEN Jump", "line 2: unknown action 'Jump'; allowed: Up, Down"),
+    ("IF survivr = up THEN Up", "line 2: unknown feature 'survivr'; allowed: up, down"),
+    ("IF survivor = north THEN Up", "line 2: feature 'survivor' has no value 'north'; allowed: "
+                                    "none, here, up"),
+    ("IF survivor up THEN Up", "line 2: expected 'FEATURE = value'"),
+    ("WHEN survivor = up DO Up", "line 2: expected 'IF <condition> THEN <action>"),
+    ("IF state is one of 3 listed states THEN Up", "line 2: rule 1 lists 3 exact states, which "
+                                                   "readable text does not hold"),
+])
+def test_readable_text_errors_name_the_line(line, fragment):
+    with pytest.raises(RuleFormatError, match=re.escape(fragment)):
+        parse_readable("# dzrules rules: 4x4 grid, battery 20\n" + line + "\n")
+
+
+def test_readable_text_needs_a_shape_and_rules():
+    with pytest.raises(RuleFormatError, match="no '# dzrules rules"):
+        parse_readable("IF TRUE THEN Up\n")
+    assert parse_readable("IF TRUE THEN Up\n", 3, 3, 8).n_rows == 3
+    with pytest.raises(RuleFormatError, match="no rules found"):
+        parse_readable("# dzrules rules: 4x4 grid, battery 20\n")
+
+
+def test_read_rule_file_reads_every_format_the_project_writes(tmp_path):
+    rs = mixed_ruleset()
+    exact = RuleSet(rs.rules[2:3], 2, 2, 17)
+    (tmp_path / "rules.json").write_text(to_json(rs))
+    (tmp_path / "readable.txt").write_text(to_readable(RuleSet(rs.rules[:2], 2, 2, 17)))
+    write_thesis_text(exact, tmp_path / "rules.txt")
+    assert same_rules(read_rule_file(tmp_path / "rules.json"), rs)
+    assert read_rule_file(tmp_path / "readable.txt").rules[1].action == 0
+    assert np.array_equal(read_rule_file(tmp_path / "rules.txt", max_battery=17).rules[0].states,
+                          exact.rules[0].states)
+    (tmp_path / "junk.txt").write_text("hello\n")
+    with pytest.raises(RuleFormatError, match="not a rule file"):
+        read_rule_file(tmp_path / "junk.txt")

@@ -1,0 +1,125 @@
+"""The study's web site in a real browser: headless Chromium (Debian's chromium and
+chromium-driver, driven through Selenium) opens every page from the file system; no page
+logs a console error, every image and link resolves, and sorting reorders the table."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+
+import pytest
+
+from benchmarks.report import main as report_main
+
+CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--window-size=1400,1000", "--allow-file-access-from-files")
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    if not (Path(CHROMIUM).is_file() and Path(DRIVER).is_file()):
+        if os.environ.get("DZRULES_SKIP_BROWSER") == "1":
+            pytest.skip("DZRULES_SKIP_BROWSER=1 and no Chromium")
+        pytest.fail("the browser tests need Debian's Chromium: apt-get install -y chromium "
+                    "chromium-driver (README, set-up); DZRULES_SKIP_BROWSER=1 skips them")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for flag in FLAGS:
+        options.add_argument(flag)
+    options.add_argument(f"--user-data-dir={tmp_path_factory.mktemp('chromium')}")
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(DRIVER), options=options)
+    yield driver
+    driver.quit()
+
+
+@pytest.fixture(scope="module")
+def site(tiny_study, tmp_path_factory):
+    out = tmp_path_factory.mktemp("site-study") / "study"
+    shutil.copytree(tiny_study, out, symlinks=True)
+    assert report_main(["--html", str(out)]) == 0
+    return out / "site"
+
+
+def _pages(site: Path) -> list[Path]:
+    return sorted(site.rglob("*.html"))
+
+
+def test_the_study_run_writes_the_site(tiny_study):
+    site = tiny_study / "site"
+    assert (site / "index.html").is_file() and (site / "table.html").is_file()
+    assert (site / "pairs" / "qtable--tree.html").is_file()
+    text = (site / "index.html").read_text()
+    for word in ("Verdict", "random", "nearest", "oracle", "best within 16 rules"):
+        assert word in text
+
+
+def test_every_page_loads_without_console_errors_and_resolves(browser, site):
+    pages = _pages(site)
+    assert len(pages) >= 2 + 8  # index, table and a page per (agent, extractor)
+    for page in pages:
+        browser.get(page.as_uri())
+        errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, (page.name, errors)
+        broken = browser.execute_script(
+            "return Array.from(document.images).filter(i => !(i.complete && i.naturalWidth > 0))"
+            ".map(i => i.src)")
+        assert not broken, (page.name, broken)
+        links = browser.execute_script("return Array.from(document.links).map(a => a.href)")
+        for href in links:
+            url = urlparse(href)
+            assert url.scheme == "file", (page.name, href)  # nothing from the internet
+            assert Path(unquote(url.path)).exists(), (page.name, href)
+
+
+def test_sorting_reorders_the_table_and_filtering_hides_rows(browser, site):
+    from selenium.webdriver.common.by import By
+
+    browser.get((site / "table.html").as_uri())
+
+    def column(index):
+        return [row.find_elements(By.TAG_NAME, "td")[index].get_attribute("data-value")
+                for row in browser.find_elements(By.CSS_SELECTOR, "#comparison tbody tr")
+                if row.is_displayed()]
+
+    heads = browser.find_elements(By.CSS_SELECTOR, "#comparison thead tr:last-child th")
+    labels = [h.text for h in heads]
+    rescue = labels.index("rescue")  # the agent's rescue, the first group's first column
+    before = column(rescue)
+    heads[rescue].click()
+    desc = [float(x) for x in column(rescue)]
+    assert desc == sorted(desc, reverse=True)
+    heads[rescue].click()
+    asc = [float(x) for x in column(rescue)]
+    assert asc == sorted(asc) and len(asc) == len(before)
+    box = browser.find_element(By.ID, "filter")
+    box.send_keys("qtable")
+    shown = browser.find_elements(By.CSS_SELECTOR, "#comparison tbody tr")
+    visible = [r.text.split()[0] for r in shown if r.is_displayed()]
+    assert visible and set(visible) == {"qtable"}
+
+
+def test_the_best_rule_set_is_two_clicks_from_the_landing_page(browser, site):
+    from selenium.webdriver.common.by import By
+
+    browser.get((site / "index.html").as_uri())
+    row = next(r for r in browser.find_elements(By.CSS_SELECTOR, "table.verdict tbody tr")
+               if r.text.startswith("qtable"))
+    best = [a for td in row.find_elements(By.TAG_NAME, "td")[7:]
+            for a in td.find_elements(By.TAG_NAME, "a")]
+    assert best, row.text
+    best[-1].click()  # one click: the pair's page, at the seed holding that rule set
+    assert "qtable +" in browser.find_element(By.TAG_NAME, "h1").text
+    assert browser.find_elements(By.CSS_SELECTOR, "pre.rules")
+
+
+def test_report_html_refuses_what_is_not_a_study(tmp_path, capsys):
+    assert report_main(["--html", str(tmp_path)]) == 2
+    assert "is not a study folder" in capsys.readouterr().err
