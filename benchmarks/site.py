@@ -162,11 +162,38 @@ def _seed_rows(out: Path, rows: pd.DataFrame, study: str) -> list[dict]:
     return seeds
 
 
+def _replay(out: Path, rows: pd.DataFrame, agents: dict) -> dict | None:
+    """The first seed's held-out episode of this pair (``benchmarks.replay``), where the
+    study folder holds its agent and rules.json; ``agents`` caches loaded agents."""
+    from agents import AgentFileError, load_agent
+    from dzenv.config import EnvConfig
+    from extractors.formats import RuleFormatError, read_rules_json
+
+    if rows.empty:
+        return None
+    first = rows.sort_values("seed").iloc[0]
+    folder = out / _cell(first)
+    try:
+        config = json.loads((folder / "config.json").read_text())
+        agent_dir = out / config["agent_dir"] / "agent"
+        if not agent_dir.is_dir() or not (folder / "rules.json").is_file():
+            return None
+        if agent_dir not in agents:
+            agents[agent_dir] = load_agent(agent_dir)
+        from benchmarks.replay import episode_replay
+
+        return episode_replay(agents[agent_dir], read_rules_json(folder / "rules.json"),
+                              EnvConfig(**config["settings"]["env"]), int(first.seed))
+    except (OSError, ValueError, KeyError, AgentFileError, RuleFormatError):
+        return None  # a page without its replay beats no page
+
+
 def write_site(out: Path, summary: pd.DataFrame, comp: pd.DataFrame, verdicts: list[dict],
                config: dict, commands: str, thesis_rows: list[list[str]] | None = None,
-               glossary: dict | None = None) -> Path:
+               glossary: dict | None = None, replays: bool = True) -> Path:
     """Write ``out/site/`` whole (built aside, then moved into place); returns index.html.
-    ``glossary``: column -> (meaning, unit, better), shown on hover in the table."""
+    ``glossary``: column -> (meaning, unit, better), shown on hover in the table; ``replays``:
+    step-through episodes on the pair pages, where the folder holds the agents."""
     from benchmarks.folder import new_staging, write_text
     from benchmarks.verdict import RULE_BUDGETS, read_fronts
 
@@ -205,13 +232,16 @@ def write_site(out: Path, summary: pd.DataFrame, comp: pd.DataFrame, verdicts: l
         render("table.html", "table.html.j2", title="Comparison", groups=groups, rows=rows,
                interval_note=f"a 95% bootstrap interval with at least {MIN_SEEDS_FOR_CI} seeds, "
                              "else the range")
+        loaded: dict = {}
         for p in pairs:
             cells = ok[(ok.agent == p["agent"]) & (ok.extractor == p["extractor"])]
 
             def mean(column, cells=cells):
                 return float(cells[column].mean()) if column in cells and len(cells) else math.nan
 
+            replay = _replay(out, cells, loaded) if replays else None
             render(p["page"], "pair.html.j2", title=f"{p['agent']} + {p['extractor']}",
+                   replay=replay,
                    agent=p["agent"], extractor=p["extractor"],
                    seeds=_seed_rows(out, cells, study),
                    agent_rescue=mean("agent_rescue_rate"), rules_rescue=mean("rules_rescue_rate"),

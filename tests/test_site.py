@@ -123,3 +123,16 @@ def test_the_best_rule_set_is_two_clicks_from_the_landing_page(browser, site):
 def test_report_html_refuses_what_is_not_a_study(tmp_path, capsys):
     assert report_main(["--html", str(tmp_path)]) == 2
     assert "is not a study folder" in capsys.readouterr().err
+
+
+def test_the_replay_steps_through_an_episode_with_the_rule_that_fires(browser, site):
+    from selenium.webdriver.common.by import By
+
+    browser.get((site / "pairs" / "qtable--tree.html").as_uri())
+    where = browser.find_element(By.ID, "replay-where")
+    assert where.text.startswith("step 0 of ")
+    first = browser.find_element(By.ID, "replay-grid").text
+    assert "A" in first and "agent: " in browser.find_element(By.ID, "replay-caption").text
+    browser.find_element(By.ID, "replay-next").click()
+    assert where.text.startswith("step 1 of ")
+    assert "rule" in browser.find_element(By.ID, "replay-caption").text

@@ -54,4 +54,37 @@
       }).join("\n") : lines.join("\n");
     });
   });
+  var data = document.getElementById("replay-data");
+  if (data) {
+    var replay = JSON.parse(data.textContent);
+    var slider = document.getElementById("replay-slider");
+    var timer = null;
+    var show = function (i) {
+      var s = replay.steps[i];
+      slider.value = i;
+      document.getElementById("replay-grid").textContent = s.grid;
+      document.getElementById("replay-where").textContent =
+        "step " + s.t + " of " + (replay.steps.length - 1) + ", battery " + s.battery;
+      var caption = s.action === null ? s.rule_text :
+        "agent: " + s.action + (s.rule === null ? "; no rule fires" :
+          "; rule " + s.rule + " says " + s.rule_action +
+          (s.rule_action === s.action ? " (agrees)" : " (differs)") + ": " + s.rule_text);
+      document.getElementById("replay-caption").textContent = caption;
+    };
+    var step = function (d) {
+      var i = Math.min(replay.steps.length - 1, Math.max(0, Number(slider.value) + d));
+      show(i);
+      return i;
+    };
+    document.getElementById("replay-prev").addEventListener("click", function () { step(-1); });
+    document.getElementById("replay-next").addEventListener("click", function () { step(1); });
+    slider.addEventListener("input", function () { show(Number(slider.value)); });
+    document.getElementById("replay-play").addEventListener("click", function () {
+      if (timer) { clearInterval(timer); timer = null; return; }
+      timer = setInterval(function () {
+        if (step(1) >= replay.steps.length - 1) { clearInterval(timer); timer = null; }
+      }, 400);
+    });
+    show(0);
+  }
 }());
