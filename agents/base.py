@@ -54,6 +54,9 @@ class Agent(Declared, ABC):
     #: extractor labelling millions of table states) need not ask again. Set automatically to
     #: False for a subclass that overrides ``predict``.
     predict_is_argmax: ClassVar[bool] = True
+    #: Fresh values on every call (``random``'s noise): two calls on the same states differ,
+    #: so ``check_agent`` compares ``predict`` with the argmax of another call only if False.
+    stochastic_values: ClassVar[bool] = False
 
     env_config: EnvConfig = field(kw_only=False)
     seed: int = field(default=0, kw_only=False)
@@ -121,15 +124,20 @@ class Agent(Declared, ABC):
             "params": self.get_params(),
             "env": self.env_config.kwargs(),
         }
-        self._save_state(folder)
+        self.save_state(folder)
         with atomic_path(folder / "agent.json") as tmp:
             tmp.write_text(json.dumps(meta, indent=2))
 
-    def _save_state(self, folder: Path) -> None:  # noqa: B027 (optional hook, no-op default)
-        """Write learnt state (npz, safetensors-like weights); subclasses override."""
+    def save_state(self, folder: Path) -> None:  # noqa: B027 (optional hook, no-op default)
+        """Write the learnt state (everything ``learn`` set, the attributes ending in ``_``)
+        into ``folder`` in a safe format (npz without pickles, torch weights read back with
+        ``weights_only=True``). Part of the public contract: an agent that learns overrides
+        it and ``load_state``, or a study's rerun, which loads the saved agent, finds it
+        untrained (``agents.check_agent`` catches that)."""
 
-    def _load_state(self, folder: Path) -> None:  # noqa: B027 (optional hook, no-op default)
-        """Read what ``_save_state`` wrote, raising ``AgentFileError`` on anything odd."""
+    def load_state(self, folder: Path) -> None:  # noqa: B027 (optional hook, no-op default)
+        """Read what ``save_state`` wrote into this freshly built agent (same parameters and
+        config), raising ``AgentFileError`` on anything missing or odd."""
 
 
 ENTRY_POINT_GROUP = "dzrules.agents"
@@ -151,7 +159,9 @@ def make_agent(name: str, env_config: EnvConfig, seed: int = 0, **params) -> Age
     return cls(env_config, seed=seed, **params)
 
 
-def load_agent(folder: str | Path) -> Agent:
+def load_agent(folder: str | Path, cls: type[Agent] | None = None) -> Agent:
+    """The agent ``Agent.save`` wrote to ``folder``: its registered class (or ``cls``, for one
+    not registered, e.g. under ``check_agent``) built from agent.json, then ``load_state``."""
     folder = Path(folder)
     meta_path = folder / "agent.json"
     try:
@@ -165,10 +175,13 @@ def load_agent(folder: str | Path) -> Agent:
     if meta.get("version") != AGENT_FORMAT_VERSION:
         raise AgentFileError(f"{meta_path}: format version {meta.get('version')!r} unsupported")
     try:
-        cls = agent_class(meta["agent"])
+        if cls is None:
+            cls = agent_class(meta["agent"])
+        elif meta["agent"] != cls.name:
+            raise ValueError(f"it holds agent {meta['agent']!r}, not {cls.name!r}")
         cls.check_names(meta["params"], "agent")
         agent = cls(EnvConfig(**meta["env"]), seed=meta["seed"], **meta["params"])
     except (KeyError, TypeError, ValueError) as exc:
         raise AgentFileError(f"{meta_path}: damaged ({exc})") from exc
-    agent._load_state(folder)
+    agent.load_state(folder)
     return agent

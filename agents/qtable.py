@@ -315,13 +315,13 @@ class QTableAgent(Agent):
         cfg = self.env_config
         return np.array([cfg.n_rows, cfg.n_cols, self.n_battery], dtype=np.int64)
 
-    def _save_state(self, folder: Path) -> None:
+    def save_state(self, folder: Path) -> None:
         with atomic_path(folder / TABLE_FILE) as tmp, open(tmp, "wb") as f:
             # ``view``: what the keys mean (a fixed-width string, loadable without pickle).
             np.savez(f, keys=self.table_keys(), values=self.table_q_values(),
                      shape=self._layout_meta(), view=np.array(self.key_view))
 
-    def _load_state(self, folder: Path) -> None:
+    def load_state(self, folder: Path) -> None:
         path = folder / TABLE_FILE
         try:
             with open(path, "rb") as f, np.load(f, allow_pickle=False) as npz:

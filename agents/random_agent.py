@@ -21,6 +21,7 @@ class RandomAgent(Agent):
 
     name = "random"
     budget_unit = "episodes"
+    stochastic_values = True
 
     def __post_init__(self):
         super().__post_init__()

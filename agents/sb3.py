@@ -234,6 +234,8 @@ class SB3Agent(Agent):
         return states.flat(cfg.max_battery, cfg.deadline_max)
 
     def action_values(self, states: StateBatch) -> np.ndarray:
+        if len(states) == 0:  # torch's distributions refuse an empty batch
+            return np.zeros((0, 4))
         with torch.no_grad():
             return self._values(torch.as_tensor(self.observations(states))).double().numpy()
 
@@ -244,11 +246,11 @@ class SB3Agent(Agent):
     def _values(self, obs: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
-    def _save_state(self, folder: Path) -> None:
+    def save_state(self, folder: Path) -> None:
         with atomic_path(folder / WEIGHTS_FILE) as tmp:
             torch.save(self.model.policy.state_dict(), tmp)
 
-    def _load_state(self, folder: Path) -> None:
+    def load_state(self, folder: Path) -> None:
         path = folder / WEIGHTS_FILE
         if not path.exists():
             raise AgentFileError(f"{folder}: no {WEIGHTS_FILE}, the saved policy is missing")

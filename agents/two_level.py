@@ -91,17 +91,17 @@ class TwoLevelAgent(QTableAgent, RERThresholds):
               trace: Trace | None = None) -> pd.DataFrame:
         return learn_two_level(self, budget, progress, trace)
 
-    def _save_state(self, folder) -> None:
+    def save_state(self, folder) -> None:
         """The Q-table, and ``rer_rules_`` (if any) beside it. The store's hidden statistics
         are not kept: a loaded agent's next ``learn`` starts RER afresh (its rules stay
         readable for the ``rer`` extractor)."""
-        super()._save_state(folder)
+        super().save_state(folder)
         rules = getattr(self, "rer_rules_", None)
         if rules is not None:
             atomic_write(Path(folder) / RULES_FILE, [to_json(rules)])
 
-    def _load_state(self, folder) -> None:
-        super()._load_state(folder)
+    def load_state(self, folder) -> None:
+        super().load_state(folder)
         path = Path(folder) / RULES_FILE
         if not path.is_file():
             return
