@@ -126,6 +126,8 @@ def planned_features(rules_json: Path) -> tuple[str, ...]:
 
 def _from_cells(comp: pd.DataFrame, summary: pd.DataFrame, agent: str, budget: int,
                 out: Path) -> RuleChoice | None:
+    if not {"n_rules", "fidelity_weighted"} <= set(comp.columns):
+        return None  # an older study without weighted fidelity
     rows = comp[(comp.agent == agent) & (comp.n_rules <= budget) & comp.n_seeds.gt(0)]
     rows = rows.dropna(subset=["fidelity_weighted"])
     if rows.empty:

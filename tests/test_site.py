@@ -136,3 +136,16 @@ def test_the_replay_steps_through_an_episode_with_the_rule_that_fires(browser, s
     browser.find_element(By.ID, "replay-next").click()
     assert where.text.startswith("step 1 of ")
     assert "rule" in browser.find_element(By.ID, "replay-caption").text
+
+
+def test_an_older_study_without_weighted_fidelity_still_gets_its_site(tiny_study, tmp_path):
+    import json
+
+    out = tmp_path / "old"
+    shutil.copytree(tiny_study, out, symlinks=True)
+    for metrics in out.glob("cells/*/*/*/seed*/metrics.json"):
+        record = json.loads(metrics.read_text())
+        record.pop("fidelity_weighted")
+        metrics.write_text(json.dumps(record))
+    assert report_main(["--html", str(out)]) == 0
+    assert "Verdict" in (out / "site" / "index.html").read_text()
