@@ -182,7 +182,8 @@ def main(argv=None) -> int:
         ruleset = read_rules(args.rules, env_config, original)
         # The agent's own evaluation is the cell's (the same episodes): only the rules play.
         theirs = json.loads((cell / "metrics.json").read_text())
-        record = validator.score(ruleset, agent, agent_policy=False)
+        # Nor the rules without their default (rules_fallback_rescue_rate): not shown here.
+        record = validator.score(ruleset, agent, agent_policy=False, body_policy=False)
     except PlayError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -380,10 +380,12 @@ class RuleValidator(Declared):
 
     def score(self, ruleset: RuleSet, agent, experience=None,
               extraction_seconds: float | None = None, *, policy: bool = True,
-              agent_policy: bool = True) -> dict:
+              agent_policy: bool = True, body_policy: bool = True) -> dict:
         """One flat record (``RECORD_KEYS``, str -> float/int). ``policy=False`` skips the
         episode evaluations (their keys are then NaN), for quick looks; ``agent_policy=False``
-        skips the agent's own (its ``agent_*`` keys NaN), for a caller that has them."""
+        skips the agent's own (its ``agent_*`` keys NaN), for a caller that has them;
+        ``body_policy=False`` skips the rules without their default
+        (``rules_fallback_rescue_rate`` NaN where the set has a default)."""
         states, agent_actions, weights, agent_eval = self._agent_data(
             agent, need_eval=policy and agent_policy)
         if agent_eval is None:
@@ -416,7 +418,7 @@ class RuleValidator(Declared):
                        rules_fallback_pct=rp["fallback_pct"],
                        rules_default_pct=rp["default_pct"],
                        rules_fallback_rescue_rate=(
-                           self.body_policy(ruleset)["rescue_rate"]
+                           (self.body_policy(ruleset)["rescue_rate"] if body_policy else nan)
                            if ruleset.default is not None else rp["rescue_rate"]),
                        agent_mean_return=agent_eval["mean_return"],
                        agent_rescue_rate=agent_eval["rescue_rate"],

@@ -68,8 +68,16 @@ def test_every_page_loads_without_console_errors_and_resolves(browser, site):
         browser.get(page.as_uri())
         errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
         assert not errors, (page.name, errors)
+        # Images load after the page on a busy machine: wait until each has finished, then
+        # a broken one is one that finished without pixels.
+        import time
+
+        deadline = time.monotonic() + 20
+        while browser.execute_script("return Array.from(document.images).some(i => !i.complete)"):
+            assert time.monotonic() < deadline, (page.name, "images still loading after 20 s")
+            time.sleep(0.1)
         broken = browser.execute_script(
-            "return Array.from(document.images).filter(i => !(i.complete && i.naturalWidth > 0))"
+            "return Array.from(document.images).filter(i => i.naturalWidth === 0)"
             ".map(i => i.src)")
         assert not broken, (page.name, broken)
         links = browser.execute_script("return Array.from(document.links).map(a => a.href)")
