@@ -246,23 +246,6 @@ def _choice_text(c: RuleChoice | None) -> str:
             f"{_rate(c.rules_rescue_rate)}{plans}")
 
 
-def verdict_lines(verdicts: list[AgentVerdict]) -> list[str]:
-    """Plain lines for the terminal's closing summary."""
-    lines = []
-    for v in verdicts:
-        ref = ", ".join(f"{name} {_rate(x)}" for name, x in
-                        (("floor", v.floor), ("nearest", v.baseline),
-                         (f"ceiling ({v.ceiling_agent})" if v.ceiling_agent else "ceiling",
-                          v.ceiling)) if x is not None)
-        gap = f", gap closed {v.gap_closed:.2f}" if v.gap_closed is not None else ""
-        lines.append(f"{v.agent}: rescue {_rate(v.rescue)} ({ref}{gap})")
-        for flag in v.flags:
-            lines.append(f"  ! {flag}")
-        for budget, choice in v.best.items():
-            lines.append(f"  best within {budget} rules: {_choice_text(choice)}")
-    return lines
-
-
 def verdict_markdown(verdicts: list[AgentVerdict]) -> str:
     if not verdicts:
         return "No finished cell with agent figures yet.\n"

@@ -12,11 +12,8 @@ from urllib.parse import unquote, urlparse
 import pytest
 
 from benchmarks.report import main as report_main
-
-CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
-FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--window-size=1400,1000", "--allow-file-access-from-files")
+from benchmarks.scripts.site_speed import CHROMIUM, DRIVER
+from benchmarks.scripts.site_speed import browser as browser_at
 
 
 @pytest.fixture(scope="module")
@@ -26,16 +23,7 @@ def browser(tmp_path_factory):
             pytest.skip("DZRULES_SKIP_BROWSER=1 and no Chromium")
         pytest.fail("the browser tests need Debian's Chromium: apt-get install -y chromium "
                     "chromium-driver (README, set-up); DZRULES_SKIP_BROWSER=1 skips them")
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    options = webdriver.ChromeOptions()
-    options.binary_location = CHROMIUM
-    for flag in FLAGS:
-        options.add_argument(flag)
-    options.add_argument(f"--user-data-dir={tmp_path_factory.mktemp('chromium')}")
-    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(service=Service(DRIVER), options=options)
+    driver = browser_at(str(tmp_path_factory.mktemp("chromium")))
     yield driver
     driver.quit()
 
