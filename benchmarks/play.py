@@ -187,6 +187,10 @@ def main(argv=None) -> int:
     except PlayError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except (OSError, ValueError, KeyError) as exc:  # a damaged cell: config or metrics
+        print(f"error: {args.study}: damaged study folder ({type(exc).__name__}: {exc})",
+              file=sys.stderr)
+        return 2
     for key in ("agent_mean_return", "agent_rescue_rate", "agent_success_rate",
                 "agent_explore_rescue_rate"):
         record[key] = theirs.get(key, math.nan)
@@ -201,8 +205,13 @@ def main(argv=None) -> int:
     if args.json:
         from dzenv.plumbing.files import write_json
 
-        write_json(args.json, {"rules": str(args.rules), "agent": args.agent, "seed": args.seed,
-                               "study": str(args.study), "record": record})
+        try:
+            write_json(args.json, {"rules": str(args.rules), "agent": args.agent,
+                                   "seed": args.seed, "study": str(args.study),
+                                   "record": record})
+        except OSError as exc:
+            print(f"error: cannot write {args.json}: {exc}", file=sys.stderr)
+            return 2
     print(f"scored in {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -102,3 +102,20 @@ def test_validate_reads_every_rule_file_of_a_cell(study, capsys, name):
     assert validate([str(_cell(study, "kmeans") / name)]) == 0
     out = capsys.readouterr().out
     assert "valid: " in out and "obstacle violations: " in out
+
+
+def test_a_damaged_cell_or_an_unwritable_record_exits_2(study, tmp_path, capsys):
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(study, broken, symlinks=True)
+    for config in broken.glob("cells/tiny/qtable/*/seed0/config.json"):
+        config.write_text("{}")
+    rules = broken / "cells/tiny/qtable/tree/seed0/rules_readable.txt"
+    assert play([str(rules), "--study", str(broken), "--agent", "qtable"]) == 2
+    assert "damaged study folder" in capsys.readouterr().err
+    (tmp_path / "a-file").write_text("not a folder")
+    rules = _cell(study, "tree") / "rules_readable.txt"
+    assert play([str(rules), "--study", str(study), "--agent", "qtable", "--json",
+                 str(tmp_path / "a-file" / "x.json")]) == 2
+    assert "cannot write" in capsys.readouterr().err
