@@ -291,9 +291,9 @@ def verdict_records(verdicts: list[AgentVerdict]) -> list[dict]:
             "n_seeds": v.n_seeds, "floor": v.floor, "baseline": v.baseline,
             "ceiling": v.ceiling, "ceiling_agent": v.ceiling_agent, "gap_closed": v.gap_closed,
             "vs_floor": diff(v.vs_floor), "vs_baseline": diff(v.vs_baseline), "flags": v.flags,
-            "best": {str(b): None if c is None else {k: clean(x) if isinstance(x, float) else x
-                                                     for k, x in c.__dict__.items()}
-                     for b, c in v.best.items()}})
+            "best": {str(b): None if c is None else {
+                **{k: clean(x) if isinstance(x, float) else x for k, x in c.__dict__.items()},
+                "text": _choice_text(c)} for b, c in v.best.items()}})
     return out
 
 
@@ -309,8 +309,5 @@ def read_verdict_lines(path: Path) -> list[str]:
         lines.append(f"{r['agent']}: rescue {_rate(r['rescue'])} ({ref}{gap})")
         lines += [f"  ! {flag}" for flag in r["flags"]]
         for budget, c in r["best"].items():
-            lines.append(f"  best within {budget} rules: " + (_choice_text(RuleChoice(**{
-                **c, "planned": tuple(c["planned"]),
-                **{k: math.nan for k, x in c.items() if x is None and k != "cell"}}))
-                if c else "none"))
+            lines.append(f"  best within {budget} rules: {c['text'] if c else 'none'}")
     return lines
