@@ -8,6 +8,7 @@ from agents.base import (
     ENTRY_POINT_GROUP,
     Agent,
     AgentFileError,
+    AgentNotInstalledError,
     UnknownAgentError,
     agent_class,
     available_agents,
@@ -16,5 +17,6 @@ from agents.base import (
 )
 from dzenv.plumbing.plugins import PluginLoadError  # one error for every failing plugin
 
-__all__ = ["ENTRY_POINT_GROUP", "Agent", "AgentFileError", "PluginLoadError",
-           "UnknownAgentError", "agent_class", "available_agents", "load_agent", "make_agent"]
+__all__ = ["ENTRY_POINT_GROUP", "Agent", "AgentFileError", "AgentNotInstalledError",
+           "PluginLoadError", "UnknownAgentError", "agent_class", "available_agents", "load_agent",
+           "make_agent"]

@@ -41,6 +41,11 @@ class UnknownAgentError(UnknownPluginError):
     pass
 
 
+class AgentNotInstalledError(ValueError):
+    """An agent whose library is missing (an optional extra); the message says how to install
+    it. Raised when such an agent is built, before any work."""
+
+
 @declared
 class Agent(Declared, ABC):
     """Base class: subclasses set ``name`` and ``budget_unit`` and declare their parameters as
@@ -57,6 +62,10 @@ class Agent(Declared, ABC):
     #: Fresh values on every call (``random``'s noise): two calls on the same states differ,
     #: so ``check_agent`` compares ``predict`` with the argmax of another call only if False.
     stochastic_values: ClassVar[bool] = False
+    #: Modules the agent needs beyond the project's dependencies, and the command that
+    #: installs them (an optional extra): ``--list`` shows a missing one as not installed.
+    requires: ClassVar[tuple[str, ...]] = ()
+    install: ClassVar[str] = ""
 
     env_config: EnvConfig = field(kw_only=False)
     seed: int = field(default=0, kw_only=False)
@@ -66,7 +75,24 @@ class Agent(Declared, ABC):
         if "predict" in cls.__dict__ and "predict_is_argmax" not in cls.__dict__:
             cls.predict_is_argmax = False
 
+    @classmethod
+    def missing(cls) -> list[str]:
+        """The modules of ``requires`` that cannot be imported here."""
+        import importlib.util
+
+        def found(module: str) -> bool:
+            try:
+                return importlib.util.find_spec(module) is not None
+            except ModuleNotFoundError:  # a parent package is missing
+                return False
+        return [m for m in cls.requires if not found(m)]
+
     def _validate(self) -> None:
+        missing = self.missing()
+        if missing:
+            raise AgentNotInstalledError(
+                f"agent {self.name!r} is not installed (missing {', '.join(missing)}); "
+                f"install with: {self.install or 'its library'}")
         if not isinstance(self.env_config, EnvConfig):
             raise ValueError(f"env_config must be a dzenv.EnvConfig, got "
                              f"{type(self.env_config).__name__}")

@@ -55,11 +55,37 @@ def load_presets(path: Path = PRESETS_PATH) -> dict[str, dict]:
     except tomllib.TOMLDecodeError as exc:
         raise HarnessError(f"{path}: not valid TOML ({exc})") from exc
     for name, preset in presets.items():
-        unknown = sorted(set(preset) - set(SECTIONS) - {"description"})
+        unknown = sorted(set(preset) - set(SECTIONS) - {"description", "base"})
         if unknown:
             raise HarnessError(f"{path}: preset {name!r} has unknown section {unknown[0]!r}; "
-                               f"allowed: {', '.join(SECTIONS)}, description")
-    return presets
+                               f"allowed: {', '.join(SECTIONS)}, description, base")
+    return {name: _with_base(presets, name, path, ()) for name in presets}
+
+
+def _with_base(presets: dict, name: str, path: Path, seen: tuple) -> dict:
+    """A preset with ``base = "OTHER"`` is OTHER's tables overlaid, key by key, with its own
+    (a variant states only what differs)."""
+    preset = presets[name]
+    base = preset.get("base")
+    if base is None:
+        return preset
+    if base not in presets:
+        raise HarnessError(f"{path}: preset {name!r} has unknown base {base!r}; allowed: "
+                           f"{', '.join(p for p in presets if p != name)}")
+    if base in seen or base == name:
+        raise HarnessError(f"{path}: preset {name!r}: its bases form a cycle "
+                           f"({' -> '.join((*seen, name, base))})")
+    merged = _overlay(_with_base(presets, base, path, (*seen, name)),
+                      {k: v for k, v in preset.items() if k != "base"})
+    return merged
+
+
+def _overlay(under: dict, over: dict) -> dict:
+    out = copy.deepcopy(under)
+    for key, value in over.items():
+        out[key] = _overlay(out[key], value) if isinstance(value, dict) and isinstance(
+            out.get(key), dict) else copy.deepcopy(value)
+    return out
 
 
 def get_preset(name: str, path: Path = PRESETS_PATH) -> dict:

@@ -340,7 +340,8 @@ def write_report(out: Path, cells: list[Cell], config: dict, command: list[str],
               str(r.error).replace("|", "\\|")[:200]] for r in failed.itertuples()])]
     if skipped:
         parts += ["## Skipped plugins\n",
-                  "These extractors failed to load and are not in this run:\n",
+                  "These plugins failed to load or are not installed, and are not in this "
+                  "run:\n",
                   "".join(f"- {text}\n" for text in skipped)]
     if figures:
         parts.append("## Plots\n")

@@ -99,6 +99,10 @@ def list_everything() -> str:
     lines = ["agents (entry points 'dzrules.agents', plugins included):"]
     for name in available_agents():
         cls = agent_class(name)
+        if cls.missing():
+            lines.append(f"  {name:<10} NOT INSTALLED (missing {', '.join(cls.missing())}); "
+                         f"install with: {cls.install}")
+            continue
         lines.append(f"  {name:<10} budget in {cls.budget_unit}; parameters: "
                      f"{_params(cls.param_defaults())}")
     lines.append("extractors (entry points 'dzrules.extractors', plugins included):")
@@ -112,6 +116,24 @@ def list_everything() -> str:
     for name, preset in load_presets().items():
         lines.append(f"  {name:<10} {preset.get('description', '')}")
     return "\n".join(lines)
+
+
+def _installed_agents(names: list[str], skipped: list[str]) -> list[str]:
+    """For ``--agent all``: an agent of an optional extra that is not installed is skipped
+    with a warning (and listed in ``skipped`` for the report); naming it is still fatal."""
+    from agents import agent_class
+
+    ok = []
+    for name in names:
+        missing = agent_class(name).missing()
+        if missing:
+            note = (f"agent {name!r} (not installed, missing {', '.join(missing)}; "
+                    f"install with: {agent_class(name).install})")
+            print(f"warning: skipping {note}", file=sys.stderr)
+            skipped.append(note)
+        else:
+            ok.append(name)
+    return ok
 
 
 def _loadable_extractors(names: list[str], skipped: list[str]) -> list[str]:
@@ -155,7 +177,8 @@ def run(args, command: list[str]) -> int:
                            "(default: runs/<preset>)")
     skipped: list[str] = []
     try:  # everything here is checking input: any ValueError names a bad value
-        agents = expand(args.agent, available_agents())
+        agents = expand(args.agent, _installed_agents(available_agents(), skipped)
+                        if "all" in args.agent else [])
         extractors = (_loadable_extractors(available_extractors(), skipped)
                       if "all" in args.extractor else expand(args.extractor, []))
         config = resolve(args.preset, args.overrides, agents, extractors)

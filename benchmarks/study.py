@@ -21,7 +21,7 @@ from benchmarks.plan import claim_study, plan_units
 from dzenv.plumbing.files import write_json
 
 _PACKAGES = ("dzrules", "numpy", "numba", "pandas", "scikit-learn", "gymnasium",
-             "stable-baselines3", "torch", "ray")
+             "stable-baselines3", "torch", "torchrl", "tensordict", "ray")
 
 
 def provenance(command: list[str]) -> dict:

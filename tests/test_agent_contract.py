@@ -4,11 +4,13 @@ would."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pandas as pd
 import pytest
 
-from agents import available_agents
+from agents import agent_class, available_agents
 from agents.base import Agent
 from agents.contract import AgentContractError, check_agent
 from dzenv.plumbing.params import declared
@@ -18,11 +20,26 @@ from extractors.contract import ExtractorContractError, check_extractor
 # Deep agents: a tiny network and budget, so the check takes seconds.
 SMALL = {"ppo": {"n_envs": 2, "n_steps": 32, "batch_size": 32, "net_arch": (16,)},
          "dqn": {"n_envs": 2, "learning_starts": 100, "buffer_size": 1000,
-                 "batch_size": 32, "net_arch": (16,)}}
+                 "batch_size": 32, "net_arch": (16,)},
+         "torchrl-ppo": {"n_envs": 2, "n_steps": 32, "batch_size": 32, "net_arch": (16,)},
+         "torchrl-dqn": {"n_envs": 2, "learning_starts": 100, "buffer_size": 1000,
+                         "batch_size": 32, "target_update_interval": 100, "net_arch": (16,)},
+         "rllib-ppo": {"n_envs": 2, "n_steps": 32, "batch_size": 32, "n_epochs": 2,
+                       "net_arch": (16,)},
+         "rllib-dqn": {"n_envs": 2, "learning_starts": 100, "buffer_size": 1000,
+                       "target_update_interval": 100, "net_arch": (16,)}}
+
+
+def _installed(name: str) -> bool:
+    """An agent of an optional extra is checked where it is installed, and wherever
+    DZRULES_REQUIRE_RLLIB is set (CI's RLlib step), where a missing one fails."""
+    return not agent_class(name).missing() or bool(os.environ.get("DZRULES_REQUIRE_RLLIB"))
 
 
 @pytest.mark.parametrize("name", available_agents())
 def test_every_built_in_agent_keeps_the_contract(name):
+    if not _installed(name):
+        pytest.skip(f"{name}: {agent_class(name).install}")
     budget = 500 if name in SMALL else None
     check_agent(name, budget=budget, **SMALL.get(name, {}))
 

@@ -40,14 +40,18 @@ def test_cliff_walking_learns_the_optimal_path():
     assert mean_return("CliffWalking-v1", learner.predict, 1, max_episode_steps=500) == -13
 
 
+# Gymnasium 1.2.2 (what RLlib's extra pins) has Taxi-v3 only; both have one optimal value.
+TAXI = "Taxi-v4" if "Taxi-v4" in gym.registry else "Taxi-v3"
+
+
 def test_taxi_close_to_value_iteration():
-    env = gym.make("Taxi-v4")
+    env = gym.make(TAXI)
     optimal = value_iteration(env, tol=1e-6)
-    best = mean_return("Taxi-v4", lambda o: optimal[o], 200)
+    best = mean_return(TAXI, lambda o: optimal[o], 200)
     assert best == pytest.approx(7.95, abs=0.5)
-    learner = TabularQ(gym.make("Taxi-v4"), seed=0, alpha=0.5)
+    learner = TabularQ(gym.make(TAXI), seed=0, alpha=0.5)
     learner.learn(2000)
-    assert mean_return("Taxi-v4", learner.predict, 200) >= best - 0.3
+    assert mean_return(TAXI, learner.predict, 200) >= best - 0.3
 
 
 def test_non_discrete_spaces_are_refused():

@@ -182,11 +182,13 @@ def test_list_and_help(plugin, capsys):
 
 
 def test_every_preset_resolves_for_every_agent(plugin):
-    from agents import available_agents
+    from agents import agent_class, available_agents
     from benchmarks.config import HarnessError, load_presets, resolve
 
     for name in load_presets():
         for agent in available_agents():
+            if agent_class(agent).missing():  # an optional extra: tests/test_agents_rllib.py
+                continue
             try:
                 config = resolve(name, [], [agent], ["lookup"])
             except HarnessError as exc:  # a preset made for some agents only says so
@@ -212,3 +214,21 @@ def test_thesis_figures_sit_next_to_ours(tmp_path):
     assert rows["training (minutes)"] == ["18", "2"]
     assert rows["lines of rules"] == ["30,000,000", "1,000"]
     assert thesis_rows(summary, {"preset": "thesis", "env": {"rules": "v1"}}, tmp_path) is None
+
+
+def test_a_preset_with_a_base_overlays_it_and_bad_bases_are_one_line(tmp_path):
+    from benchmarks.config import HarnessError, load_presets
+
+    path = tmp_path / "presets.toml"
+    path.write_text('[a]\ndescription = "A"\n[a.env]\nsize = 4\nn_survivors = 2\n'
+                    '[a.agents.qtable]\nbudget = 10\nalpha = 0.1\n'
+                    '[b]\nbase = "a"\n[b.env]\nsize = 5\n[b.agents.qtable]\nalpha = 0.2\n')
+    b = load_presets(path)["b"]
+    assert b == {"description": "A", "env": {"size": 5, "n_survivors": 2},
+                 "agents": {"qtable": {"budget": 10, "alpha": 0.2}}}
+    path.write_text('[b]\nbase = "nope"\n')
+    with pytest.raises(HarnessError, match="unknown base 'nope'"):
+        load_presets(path)
+    path.write_text('[a]\nbase = "b"\n[b]\nbase = "a"\n')
+    with pytest.raises(HarnessError, match="cycle"):
+        load_presets(path)

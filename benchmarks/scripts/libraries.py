@@ -1,0 +1,171 @@
+"""The library comparison: one row per (algorithm, library) of a study, beside its floor, its
+nearest-first baseline and its ceiling, with each library's rescue difference to the best
+library of its algorithm, paired by seed.
+
+    python -m benchmarks.scripts.libraries --study results/libraries-thesis-matched \\
+        --baseline results/thesis-v2 --out results/libraries-thesis-matched/libraries.md
+
+Agents are grouped by algorithm from their names (``ppo``, ``torchrl-ppo``, ``rllib-ppo``: the
+library is the prefix, none for Stable-Baselines3). ``--baseline`` is a study of the same
+preset with ``random``, ``nearest`` and ``oracle`` (the same held-out layouts, which a preset's
+validator seeds fix): their rescue rates and returns are the floor, the baseline and the
+ceiling, and normalise the return, (return - random) / (oracle - random).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from benchmarks.stats import bootstrap_ci
+from benchmarks.verdict import paired_difference
+
+LIBRARIES = {"": "Stable-Baselines3", "torchrl-": "TorchRL", "rllib-": "RLlib"}
+
+
+def library_of(agent: str) -> tuple[str, str]:
+    """(algorithm, library) of an agent name."""
+    for prefix, library in sorted(LIBRARIES.items(), key=lambda kv: -len(kv[0])):
+        if prefix and agent.startswith(prefix):
+            return agent[len(prefix):], library
+    return agent, LIBRARIES[""]
+
+
+def _per_agent(summary: pd.DataFrame, column: str) -> dict[str, pd.Series]:
+    ok = summary[summary["status"] == "ok"]
+    return {a: g.drop_duplicates("seed").set_index("seed")[column]
+            for a, g in ok.groupby("agent")}
+
+
+def _budgets(study: Path) -> dict[str, int]:
+    """Each agent's training budget, from its cells' config.json."""
+    import json
+
+    out = {}
+    for path in sorted(study.glob("cells/*/*/*/seed*/config.json")):
+        agent = json.loads(path.read_text())["settings"]["agent"]
+        out.setdefault(agent["name"], agent["budget"])
+    return out
+
+
+def _ci(values: pd.Series) -> str:
+    mean, low, high = bootstrap_ci(values.to_numpy(dtype=float))
+    if len(values) < 2:
+        return f"{mean:.4f}"
+    return f"{mean:.4f} [{low:.4f}, {high:.4f}]"
+
+
+def comparison(study: Path, baseline: Path | None,
+               algorithms: tuple[str, ...] = ("ppo", "dqn")) -> tuple[pd.DataFrame, dict]:
+    summary = pd.read_csv(study / "summary.csv")
+    ok = summary[summary["status"] == "ok"]
+    refs = {}
+    if baseline is not None:
+        base = pd.read_csv(baseline / "summary.csv")
+        base = base[base["status"] == "ok"]
+        for who in ("random", "nearest", "oracle"):
+            rows = base[base["agent"] == who].drop_duplicates("seed")
+            if len(rows):
+                refs[who] = {"rescue": rows["agent_rescue_rate"].mean(),
+                             "return": rows["agent_mean_return"].mean()}
+    rescue = _per_agent(summary, "agent_rescue_rate")
+    budgets = _budgets(study)
+    rows = []
+    for agent, cells in ok.groupby("agent"):
+        algorithm, library = library_of(agent)
+        if algorithm not in algorithms:
+            continue
+        seeds = cells.drop_duplicates("seed")
+        budget = budgets.get(agent)
+        ret = seeds["agent_mean_return"].mean()
+        normalised = math.nan
+        if "random" in refs and "oracle" in refs:
+            span = refs["oracle"]["return"] - refs["random"]["return"]
+            normalised = (ret - refs["random"]["return"]) / span
+        best_rules = cells.groupby("seed")["fidelity_weighted"].max()
+        rows.append({
+            "algorithm": algorithm, "library": library, "agent": agent, "seeds": len(seeds),
+            "rescue": _ci(seeds["agent_rescue_rate"]),
+            "rescue_mean": seeds["agent_rescue_rate"].mean(),
+            "exploring_rescue": seeds["agent_explore_rescue_rate"].mean(),
+            "return": ret, "normalised_return": normalised,
+            "training_s": seeds["training_seconds"].mean(),
+            "budget": budget,
+            "steps_per_s": (budget / seeds["training_seconds"]).mean() if budget else math.nan,
+            "best_rules_fidelity_weighted": best_rules.mean(),
+            "rules_rescue": cells["rules_rescue_rate"].mean()})
+    table = pd.DataFrame(rows)
+    diffs = []
+    for _, row in table.iterrows():
+        group = table[table["algorithm"] == row["algorithm"]]
+        best = group.loc[group["rescue_mean"].idxmax(), "agent"]
+        if best == row["agent"]:
+            diffs.append("best")
+            continue
+        d = paired_difference(rescue[row["agent"]], rescue[best])
+        inside = not (d.low > 0 or d.high < 0) if not math.isnan(d.low) else None
+        verdict = "too few seeds" if inside is None else (
+            "includes 0" if inside else "excludes 0")
+        diffs.append(f"{d.mean:+.4f} [{d.low:+.4f}, {d.high:+.4f}] vs {best}: {verdict}")
+    table["difference_to_best"] = diffs
+    return table.sort_values(["algorithm", "library"]).reset_index(drop=True), refs
+
+
+def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
+    lines = [f"# Libraries compared: {study}", ""]
+    if refs:
+        lines.append("Floor, baseline and ceiling (greedy rescue; mean return): " + "; ".join(
+            f"{who} {r['rescue']:.4f} ({r['return']:.2f})" for who, r in refs.items()) + ".")
+        lines.append("")
+    cols = ["algorithm", "library", "seeds", "budget", "rescue", "difference_to_best",
+            "exploring_rescue", "return", "normalised_return", "training_s", "steps_per_s",
+            "best_rules_fidelity_weighted", "rules_rescue"]
+    lines.append("| " + " | ".join(cols) + " |")
+    lines.append("|" + "---|" * len(cols))
+    for _, row in table.iterrows():
+        cells = []
+        for c in cols:
+            v = row[c]
+            cells.append(f"{v:.4f}" if isinstance(v, float) and c not in (
+                "training_s", "steps_per_s", "return") else
+                f"{v:.1f}" if isinstance(v, float) else str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "rescue: greedy held-out rescue rate, mean over seeds [95% bootstrap interval]; "
+              "difference_to_best: paired by seed, to the library of the same algorithm with "
+              "the highest mean; training_s and steps_per_s: the cells' training wall time, "
+              "beside whatever else the study ran at once; best_rules_fidelity_weighted: the "
+              "highest weighted fidelity among the study's extractors, per seed, averaged."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--study", type=Path, required=True, help="the study folder")
+    parser.add_argument("--baseline", type=Path, default=None,
+                        help="a study of the same preset with random, nearest and oracle")
+    parser.add_argument("--algorithms", nargs="+", default=["ppo", "dqn"],
+                        help="algorithms to compare (default: ppo dqn)")
+    parser.add_argument("--out", type=Path, default=None, help="also write the Markdown here")
+    args = parser.parse_args(argv)
+    for folder in (args.study, args.baseline):
+        if folder is not None and not (folder / "summary.csv").is_file():
+            print(f"error: {folder}: no summary.csv, not a finished study", file=sys.stderr)
+            return 2
+    table, refs = comparison(args.study, args.baseline, tuple(args.algorithms))
+    text = markdown(table, refs, args.study)
+    print(text, end="")
+    if args.out is not None:
+        from dzenv.plumbing.files import atomic_path
+
+        with atomic_path(args.out) as tmp:
+            tmp.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+"""RLlib's PPO and DQN agents (the optional extra ``.[rllib]``) beyond the agent contract
+(tests/test_agent_contract.py). Without RLlib these tests
+check only that the agents say how to install it; ``DZRULES_REQUIRE_RLLIB=1`` (CI's RLlib
+step) makes a missing RLlib a failure rather than a skip."""
+
+from __future__ import annotations
+
+import os
+import pickle
+
+import numpy as np
+import pytest
+
+from agents import AgentFileError, AgentNotInstalledError, agent_class, load_agent, make_agent
+from agents.contract import CHECK_WORLD, _states
+
+INSTALLED = not agent_class("rllib-ppo").missing()
+needs_rllib = pytest.mark.skipif(
+    not INSTALLED and not os.environ.get("DZRULES_REQUIRE_RLLIB"),
+    reason='RLlib not installed (pip install -e ".[rllib]")')
+
+SMALL = {"rllib-ppo": {"n_steps": 16, "n_envs": 4, "batch_size": 32, "n_epochs": 2},
+         "rllib-dqn": {"n_envs": 4, "learning_starts": 200, "target_update_interval": 200}}
+
+
+@pytest.mark.skipif(INSTALLED, reason="RLlib is installed")
+def test_without_rllib_the_agents_say_how_to_install_it():
+    with pytest.raises(AgentNotInstalledError, match=r'pip install -e "\.\[rllib\]"'):
+        make_agent("rllib-ppo", CHECK_WORLD)
+
+
+@pytest.mark.skipif(INSTALLED, reason="RLlib is installed")
+def test_without_rllib_a_study_naming_it_stops_in_one_line_and_lists_it(tmp_path, capsys):
+    from benchmarks.run import main
+
+    out = tmp_path / "study"
+    assert main(["--preset", "tiny", "--agent", "rllib-ppo", "--extractor", "tree",
+                 "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not installed" in err[0] and ".[rllib]" in err[0]
+    assert not out.exists()
+    assert main(["--list"]) == 0
+    listed = [line for line in capsys.readouterr().out.splitlines() if "rllib-dqn" in line]
+    assert listed and "NOT INSTALLED" in listed[0] and ".[rllib]" in listed[0]
+
+
+@needs_rllib
+def test_learning_moves_the_policy_and_records_every_episode():
+    a = make_agent("rllib-ppo", CHECK_WORLD, seed=0, **SMALL["rllib-ppo"])
+    states = _states(CHECK_WORLD)
+    before = a.action_values(states)
+    curve = a.learn(1_000)
+    assert not np.allclose(a.action_values(states), before)
+    assert a.trained_steps_ >= 1_000 and len(curve) >= 1_000 // CHECK_WORLD.max_steps
+    with pytest.raises(ValueError, match="trains once"):
+        a.learn(100)
+
+
+@needs_rllib
+def test_a_pickle_in_place_of_the_weights_is_refused(tmp_path):
+    a = make_agent("rllib-dqn", CHECK_WORLD, seed=0, **SMALL["rllib-dqn"])
+    a.save(tmp_path / "agent")
+    (tmp_path / "agent" / "module.pt").write_bytes(pickle.dumps({"x": object()}))
+    with pytest.raises(AgentFileError, match="module.pt"):
+        load_agent(tmp_path / "agent")
+
+
+@pytest.mark.skipif(INSTALLED, reason="RLlib is installed")
+def test_agent_all_skips_an_agent_that_is_not_installed_and_says_so(capsys):
+    from benchmarks.run import _installed_agents
+
+    skipped: list[str] = []
+    assert _installed_agents(["random", "rllib-ppo"], skipped) == ["random"]
+    assert "rllib-ppo" in skipped[0] and ".[rllib]" in skipped[0]
+    assert "warning: skipping agent 'rllib-ppo'" in capsys.readouterr().err

@@ -1,0 +1,80 @@
+"""TorchRL's PPO and DQN agents beyond the agent contract (tests/test_agent_contract.py):
+learning, safe loading, the matched preset."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+from agents import AgentFileError, load_agent, make_agent
+from agents.contract import CHECK_WORLD
+from agents.rllib_agents import SB3_MATCHED as RLLIB_MATCHED
+from agents.torchrl_agents import SB3_MATCHED
+from benchmarks.config import get_preset
+
+# DQN learns from its 200th step here, so a few thousand steps train it.
+SMALL = {"torchrl-ppo": {"n_steps": 16, "n_envs": 4, "batch_size": 32},
+         "torchrl-dqn": {"learning_starts": 200, "n_envs": 4, "target_update_interval": 200}}
+
+
+@pytest.mark.parametrize("name", sorted(SMALL))
+def test_learning_moves_the_networks_and_the_curve_has_every_episode(name):
+    a = make_agent(name, CHECK_WORLD, seed=3, **SMALL[name])
+    from agents.contract import _states
+
+    states = _states(CHECK_WORLD)
+    before = a.action_values(states)
+    curve = a.learn(3_000)
+    assert not np.allclose(a.action_values(states), before)
+    # Every finished episode is a row; 3,000 steps of episodes of at most 30 steps.
+    assert len(curve) >= 3_000 // CHECK_WORLD.max_steps
+    assert curve["steps"].between(1, CHECK_WORLD.max_steps).all()
+
+
+def test_other_seed_learns_otherwise():
+    states = None
+    values = []
+    for seed in (0, 1):
+        a = make_agent("torchrl-ppo", CHECK_WORLD, seed=seed, **SMALL["torchrl-ppo"])
+        a.learn(1_000)
+        if states is None:
+            from agents.contract import _states
+
+            states = _states(CHECK_WORLD)
+        values.append(a.action_values(states))
+    assert not np.allclose(values[0], values[1])
+
+
+def test_a_pickle_in_place_of_the_weights_is_refused(tmp_path):
+    a = make_agent("torchrl-dqn", CHECK_WORLD, seed=0, **SMALL["torchrl-dqn"])
+    a.save(tmp_path / "agent")
+    (tmp_path / "agent" / "networks.pt").write_bytes(pickle.dumps({"x": object()}))
+    with pytest.raises(AgentFileError, match="networks.pt"):
+        load_agent(tmp_path / "agent")
+
+
+def test_weights_of_another_network_are_refused(tmp_path):
+    make_agent("torchrl-ppo", CHECK_WORLD, seed=0, net_arch=(8,)).save(tmp_path / "a")
+    other = make_agent("torchrl-ppo", CHECK_WORLD, seed=0, net_arch=(16,))
+    with pytest.raises(AgentFileError, match="do not fit"):
+        other.load_state(tmp_path / "a")
+
+
+def test_bad_parameters_are_refused_before_any_work():
+    with pytest.raises(ValueError, match="critic_loss"):
+        make_agent("torchrl-ppo", CHECK_WORLD, critic_loss="huber")
+    with pytest.raises(ValueError, match="activation"):
+        make_agent("torchrl-dqn", CHECK_WORLD, activation="gelu")
+
+
+def test_the_matched_preset_sets_what_SB3_MATCHED_says():
+    agents = get_preset("thesis-matched")["agents"]
+    for name, settings in {**SB3_MATCHED, **RLLIB_MATCHED}.items():
+        got = {k: v for k, v in agents[name].items() if k != "budget"}
+        assert got == settings
+        # Both presets train each library with the same budget as SB3's agent.
+        sb3 = name.split("-")[-1]
+        assert agents[name]["budget"] == agents[sb3]["budget"] == \
+            get_preset("thesis")["agents"][name]["budget"]
