@@ -59,7 +59,7 @@ SB3_MATCHED = {
 def _env_creator(ctx):
     """RLlib's env factory: the compiled vector env when RLlib asks for ``num_envs``, else one
     ordinary environment on the same egocentric view."""
-    from agents.torchrl_agents import EpisodeRows
+    from agents.episode_rows import EpisodeRows
     from dzenv.config import EnvConfig
     from dzenv.env import DisasterZoneEnv
     from dzenv.vector import DisasterZoneVectorEnv
@@ -73,7 +73,7 @@ def _env_creator(ctx):
 
 
 def _episode_rows(env) -> list:
-    from agents.torchrl_agents import EpisodeRows
+    from agents.episode_rows import EpisodeRows
 
     while not isinstance(env, EpisodeRows):
         env = env.env

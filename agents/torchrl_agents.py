@@ -28,13 +28,13 @@ import warnings
 import zipfile
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch
 from torch import nn
 
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
+from agents.episode_rows import EpisodeRows
 from dzenv.batch import StateBatch
 from dzenv.plumbing.files import atomic_path
 from dzenv.plumbing.params import Int, IntList, OneOf, Real, check_int, declared
@@ -52,30 +52,6 @@ SB3_MATCHED = {
                     "advantage_per_epoch": False},
     "torchrl-dqn": {"loss": "smooth_l1", "max_grad_norm": 10.0, "activation": "relu"},
 }
-
-
-class EpisodeRows(gym.vector.VectorWrapper):
-    """Records the learning-curve row of every finished episode from the vector env's
-    ``infos["episode"]`` (the environment's own rewards) and scales the rewards the learner
-    sees by ``reward_scale``."""
-
-    def __init__(self, env, reward_scale: float):
-        super().__init__(env)
-        self.reward_scale = float(reward_scale)
-        self.rows: list[tuple] = []
-
-    @property
-    def autoreset_mode(self):  # TorchRL's GymWrapper reads it off the env it wraps
-        return self.env.autoreset_mode
-
-    def step(self, actions):
-        obs, rewards, terminated, truncated, infos = self.env.step(actions)
-        ep = infos.get("episode")
-        if ep is not None:
-            for i in np.flatnonzero(infos["_episode"]):
-                self.rows.append((len(self.rows), float(ep["r"][i]), int(ep["rescued"][i]),
-                                  int(ep["l"][i]), bool(ep["battery_out"][i])))
-        return obs, rewards * self.reward_scale, terminated, truncated, infos
 
 
 def _quiet_torchrl() -> None:
@@ -161,6 +137,8 @@ class TorchRLAgent(Agent):
         return venv, env
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
+        """Train for ``budget`` steps (whole collector batches: up to one batch more). A second
+        call goes on from the learnt networks with a fresh optimiser, buffer and worlds."""
         check_int("budget", budget, 1)
         torch.set_num_threads(1)
         nets = self.nets  # built (and seeded) before anything draws from torch's generator

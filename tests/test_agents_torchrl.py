@@ -78,3 +78,28 @@ def test_the_matched_preset_sets_what_SB3_MATCHED_says():
         sb3 = name.split("-")[-1]
         assert agents[name]["budget"] == agents[sb3]["budget"] == \
             get_preset("thesis")["agents"][name]["budget"]
+
+
+def test_the_collector_sees_each_episode_s_last_observation_and_the_next_s_first():
+    """Same-step autoreset through TorchRL's GymWrapper: ("next", "observation") of a step
+    that ends an episode is that episode's last observation, the next step starts afresh."""
+    import torch
+    from torchrl.collectors import Collector
+
+    from dzenv.wrappers import egocentric_size
+
+    agent = make_agent("torchrl-ppo", CHECK_WORLD, seed=0, n_envs=3)
+    venv, env = agent._make_env()
+    collector = Collector(env, None, frames_per_batch=3 * 60, total_frames=3 * 60,
+                          auto_register_policy_transforms=False)
+    batch = next(iter(collector))
+    collector.shutdown()
+    done = batch["next", "done"][..., 0]
+    nxt, cur = batch["next", "observation"], batch["observation"]
+    assert nxt.shape[-1] == egocentric_size(3, CHECK_WORLD.max_battery, CHECK_WORLD.max_steps,
+                                            True)
+    follows = (nxt[:, :-1] == cur[:, 1:]).all(-1)
+    assert done.any() and follows[~done[:, :-1]].all()
+    # The time-left feature (last) restarts at 1 after an episode ends.
+    assert torch.all(cur[:, 1:][done[:, :-1]][:, -1] == 1.0)
+    assert len(venv.rows) == int(done.sum())
