@@ -115,6 +115,12 @@ def comparison(study: Path, baseline: Path | None,
     return table.sort_values(["algorithm", "library"]).reset_index(drop=True), refs
 
 
+def per_seed(study: Path, agents: list[str]) -> pd.DataFrame:
+    """Greedy rescue of each agent by seed (rows: agents, columns: seeds)."""
+    rescue = _per_agent(pd.read_csv(study / "summary.csv"), "agent_rescue_rate")
+    return pd.DataFrame({a: rescue[a] for a in agents if a in rescue}).T.sort_index(axis=1)
+
+
 def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
     lines = [f"# Libraries compared: {study}", ""]
     if refs:
@@ -134,6 +140,13 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
                 "training_s", "steps_per_s", "return") else
                 f"{v:.1f}" if isinstance(v, float) else str(v))
         lines.append("| " + " | ".join(cells) + " |")
+    seeds = per_seed(study, list(table["agent"]))
+    lines += ["", "Greedy rescue by seed (the same held-out layouts in every row):", "",
+              "| agent | " + " | ".join(f"seed {s}" for s in seeds.columns) + " |",
+              "|---|" + "---|" * len(seeds.columns)]
+    for agent, row in seeds.iterrows():
+        lines.append(f"| {agent} | " + " | ".join(
+            "" if pd.isna(v) else f"{v:.4f}" for v in row) + " |")
     lines += ["", "rescue: greedy held-out rescue rate, mean over seeds [95% bootstrap interval]; "
               "difference_to_best: paired by seed, to the library of the same algorithm with "
               "the highest mean; training_s and steps_per_s: the cells' training wall time, "
