@@ -41,6 +41,8 @@ from dzenv.plumbing.params import Int, IntList, OneOf, Real, check_int, declared
 from dzenv.wrappers import EGOCENTRIC_CONSTRAINTS, egocentric_states
 
 WEIGHTS_FILE = "networks.pt"
+# Frames between two garbage collections while training (automatic collection is off then).
+GC_EVERY = 20_000
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 BOOL = OneOf(True, False)
 
@@ -142,9 +144,10 @@ class TorchRLAgent(Agent):
         check_int("budget", budget, 1)
         torch.set_num_threads(1)
         nets = self.nets  # built (and seeded) before anything draws from torch's generator
-        # Finalisers of an earlier training's TorchRL objects, run by a garbage collection that
-        # falls at no fixed point, drew from torch's generator mid-training: 1 run in 6 of the
-        # same seed learnt otherwise. Collected here, before the seed, all 6 agree.
+        # Finalisers of TorchRL objects, run by garbage collections that fall at no fixed point
+        # (they follow the process's allocation counts), drew from torch's generator
+        # mid-training: two trainings of one seed learnt otherwise. So automatic collection is
+        # off while training and the loops collect at fixed points (``_tidy``).
         gc.collect()
         torch.manual_seed(self.seed)
         venv, env = self._make_env()
@@ -153,9 +156,13 @@ class TorchRLAgent(Agent):
             from tqdm.auto import tqdm
 
             bar = tqdm(total=budget, desc=self.name, unit="step", leave=False)
+        was_enabled = gc.isenabled()
+        gc.disable()
         try:
             self._train(nets, env, budget, bar)
         finally:
+            if was_enabled:
+                gc.enable()
             if bar is not None:
                 bar.close()
             env.close()
@@ -164,6 +171,19 @@ class TorchRLAgent(Agent):
 
     def _train(self, nets, env, budget: int, bar) -> None:
         raise NotImplementedError
+
+    def _reseed(self) -> None:
+        """Seeds torch's generator again once every part is built: building TorchRL's parts
+        (spec inference, the collector's trial forward) drew from it a varying number of times
+        after another training in the same process, so two trainings of one seed differed."""
+        torch.manual_seed(self.seed)
+
+    @staticmethod
+    def _tidy(before: int, after: int) -> None:
+        """A full garbage collection each time the frames seen pass a multiple of
+        ``GC_EVERY``: the same points in every training of a seed."""
+        if before // GC_EVERY != after // GC_EVERY:
+            gc.collect()
 
     def _optimizer(self, params) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=self.learning_rate, eps=self.adam_eps)
@@ -278,8 +298,12 @@ class TorchRLPPOAgent(TorchRLAgent):
                               total_frames=-(-budget // frames) * frames)
         buffer = ReplayBuffer(storage=LazyTensorStorage(frames),
                               sampler=SamplerWithoutReplacement(), batch_size=self.batch_size)
+        seen = 0
+        self._reseed()
         try:
             for data in collector:
+                self._tidy(seen, seen + data.numel())
+                seen += data.numel()
                 if not self.advantage_per_epoch:
                     with torch.no_grad():
                         advantage(data)
@@ -365,9 +389,11 @@ class TorchRLDQNAgent(TorchRLAgent):
                               init_random_frames=-(-self.learning_starts // frames) * frames,
                               auto_register_policy_transforms=False)
         seen = 0
+        self._reseed()
         try:
             for data in collector:
                 buffer.extend(data.reshape(-1))
+                self._tidy(seen, seen + data.numel())
                 seen += data.numel()
                 greedy.step(data.numel())
                 if seen >= self.learning_starts:

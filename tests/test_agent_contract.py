@@ -36,11 +36,28 @@ def _installed(name: str) -> bool:
     return not agent_class(name).missing() or bool(os.environ.get("DZRULES_REQUIRE_RLLIB"))
 
 
+# Each checked in a process of its own: two trainings of one seed in a process where other
+# torch trainings ran before can differ for these (found, not explained: docs/agents.md); in a
+# fresh process they agree, and a study cell's result is its own process's.
+OWN_PROCESS = ("torchrl-ppo", "torchrl-dqn", "rllib-ppo", "rllib-dqn")
+
+
 @pytest.mark.parametrize("name", available_agents())
 def test_every_built_in_agent_keeps_the_contract(name):
     if not _installed(name):
         pytest.skip(f"{name}: {agent_class(name).install}")
     budget = 500 if name in SMALL else None
+    if name in OWN_PROCESS:
+        import json
+        import subprocess
+        import sys
+
+        code = ("import json, sys; from agents.contract import check_agent; "
+                "check_agent(sys.argv[1], budget=int(sys.argv[2]), **json.loads(sys.argv[3]))")
+        done = subprocess.run([sys.executable, "-c", code, name, str(budget),
+                               json.dumps(SMALL[name])], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr.strip().splitlines()[-1]
+        return
     check_agent(name, budget=budget, **SMALL.get(name, {}))
 
 
