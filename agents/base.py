@@ -166,6 +166,42 @@ class Agent(Declared, ABC):
         config), raising ``AgentFileError`` on anything missing or odd."""
 
 
+def sample_from_logits(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One action per row drawn from ``softmax(logits)`` with ``rng`` (a PPO policy's
+    exploring play, whatever library trained it)."""
+    p = np.exp(logits - logits.max(axis=1, keepdims=True))
+    cdf = np.cumsum(p / p.sum(axis=1, keepdims=True), axis=1)
+    u = rng.random(len(logits))[:, None]
+    return np.minimum((u > cdf).sum(axis=1), 3).astype(np.int64)
+
+
+def read_weights(path: Path, what: str) -> dict:
+    """A ``state_dict`` of tensors saved with ``torch.save``, read with ``weights_only=True``
+    (nothing a user hands in is unpickled); ``AgentFileError`` names ``path`` and ``what``
+    is missing or odd."""
+    import pickle
+    import warnings
+    import zipfile
+
+    import torch
+
+    if not path.exists():
+        raise AgentFileError(f"{path.parent}: no {path.name}, the saved {what} is missing")
+    try:
+        with warnings.catch_warnings():
+            # torch warns about foreign pickle protocols before refusing them; the refusal
+            # is what the user needs to see.
+            warnings.simplefilter("ignore", UserWarning)
+            state = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError,
+            zipfile.BadZipFile, AttributeError) as exc:
+        raise AgentFileError(f"{path}: damaged or not a weights file ({exc})") from exc
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
+                                               for v in state.values()):
+        raise AgentFileError(f"{path}: not a {what} state_dict")
+    return state
+
+
 ENTRY_POINT_GROUP = "dzrules.agents"
 
 

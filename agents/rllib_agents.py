@@ -26,15 +26,19 @@ from __future__ import annotations
 
 import logging
 import os
-import pickle
 import warnings
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from agents.base import CURVE_COLUMNS, Agent, AgentFileError
+from agents.base import (
+    CURVE_COLUMNS,
+    Agent,
+    AgentFileError,
+    read_weights,
+    sample_from_logits,
+)
 from dzenv.batch import StateBatch
 from dzenv.plumbing.files import atomic_path
 from dzenv.plumbing.params import Int, IntList, OneOf, Real, check_int, declared
@@ -220,21 +224,8 @@ class RLlibAgent(Agent):
             torch.save(self.module.state_dict(), tmp)
 
     def load_state(self, folder: Path) -> None:
-        import torch
-
         path = folder / WEIGHTS_FILE
-        if not path.exists():
-            raise AgentFileError(f"{folder}: no {WEIGHTS_FILE}, the saved module is missing")
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                state = torch.load(path, map_location="cpu", weights_only=True)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError,
-                zipfile.BadZipFile, AttributeError) as exc:
-            raise AgentFileError(f"{path}: damaged or not a weights file ({exc})") from exc
-        if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
-                                                   for v in state.values()):
-            raise AgentFileError(f"{path}: not a state_dict of tensors")
+        state = read_weights(path, "module")
         try:
             self.module.load_state_dict(state)
         except RuntimeError as exc:
@@ -280,11 +271,7 @@ class RLlibPPOAgent(RLlibAgent):
         return self.module.forward_inference({"obs": obs})["action_dist_inputs"]
 
     def sample_actions(self, states, rng):
-        logits = self.action_values(states)
-        p = np.exp(logits - logits.max(axis=1, keepdims=True))
-        cdf = np.cumsum(p / p.sum(axis=1, keepdims=True), axis=1)
-        u = rng.random(len(states))[:, None]
-        return np.minimum((u > cdf).sum(axis=1), 3).astype(np.int64)
+        return sample_from_logits(self.action_values(states), rng)
 
 
 @declared
@@ -342,9 +329,3 @@ class RLlibDQNAgent(RLlibAgent):
 
     def _values(self, obs):
         return self.module.compute_q_values({"obs": obs})["qf_preds"]
-
-    def sample_actions(self, states, rng, epsilon: float = 0.05):
-        actions = self.predict(states)
-        explore = rng.random(len(actions)) < epsilon
-        actions[explore] = rng.integers(0, 4, size=int(explore.sum()))
-        return actions

@@ -25,10 +25,7 @@ every ``checkpoint_every`` steps and, given a folder that holds one, resumes fro
 
 from __future__ import annotations
 
-import pickle
 import time
-import warnings
-import zipfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -38,7 +35,13 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 
-from agents.base import CURVE_COLUMNS, Agent, AgentFileError
+from agents.base import (
+    CURVE_COLUMNS,
+    Agent,
+    AgentFileError,
+    read_weights,
+    sample_from_logits,
+)
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
 from dzenv.plumbing.files import atomic_path
@@ -239,10 +242,6 @@ class SB3Agent(Agent):
         with torch.no_grad():
             return self._values(torch.as_tensor(self.observations(states))).double().numpy()
 
-    def sample_actions(self, states: StateBatch, rng: np.random.Generator) -> np.ndarray:
-        """The stochastic policy's actions, drawn with ``rng`` (see the module docstring)."""
-        raise NotImplementedError
-
     def _values(self, obs: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
@@ -252,20 +251,7 @@ class SB3Agent(Agent):
 
     def load_state(self, folder: Path) -> None:
         path = folder / WEIGHTS_FILE
-        if not path.exists():
-            raise AgentFileError(f"{folder}: no {WEIGHTS_FILE}, the saved policy is missing")
-        try:
-            with warnings.catch_warnings():
-                # torch warns about foreign pickle protocols before refusing them; the refusal
-                # is what the user needs to see.
-                warnings.simplefilter("ignore", UserWarning)
-                state = torch.load(path, map_location="cpu", weights_only=True)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError,
-                zipfile.BadZipFile, AttributeError) as exc:
-            raise AgentFileError(f"{path}: damaged or not a weights file ({exc})") from exc
-        if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
-                                                   for v in state.values()):
-            raise AgentFileError(f"{path}: not a policy state_dict")
+        state = read_weights(path, "policy")
         try:
             self.model.policy.load_state_dict(state)
         except RuntimeError as exc:
@@ -309,12 +295,6 @@ class DQNAgent(SB3Agent):
     def _values(self, obs):
         return self.model.q_net(obs)
 
-    def sample_actions(self, states, rng, epsilon: float = 0.05):
-        actions = self.predict(states)
-        explore = rng.random(len(actions)) < epsilon
-        actions[explore] = rng.integers(0, 4, size=int(explore.sum()))
-        return actions
-
 
 @declared
 class PPOAgent(SB3Agent):
@@ -344,8 +324,4 @@ class PPOAgent(SB3Agent):
         return self.model.policy.get_distribution(obs).distribution.logits
 
     def sample_actions(self, states, rng):
-        logits = self.action_values(states)
-        p = np.exp(logits - logits.max(axis=1, keepdims=True))
-        cdf = np.cumsum(p / p.sum(axis=1, keepdims=True), axis=1)
-        u = rng.random(len(states))[:, None]
-        return np.minimum((u > cdf).sum(axis=1), 3).astype(np.int64)
+        return sample_from_logits(self.action_values(states), rng)

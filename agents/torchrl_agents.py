@@ -23,9 +23,6 @@ from __future__ import annotations
 
 import gc
 import logging
-import pickle
-import warnings
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +30,13 @@ import pandas as pd
 import torch
 from torch import nn
 
-from agents.base import CURVE_COLUMNS, Agent, AgentFileError
+from agents.base import (
+    CURVE_COLUMNS,
+    Agent,
+    AgentFileError,
+    read_weights,
+    sample_from_logits,
+)
 from agents.episode_rows import EpisodeRows
 from dzenv.batch import StateBatch
 from dzenv.plumbing.files import atomic_path
@@ -216,18 +219,7 @@ class TorchRLAgent(Agent):
 
     def load_state(self, folder: Path) -> None:
         path = folder / WEIGHTS_FILE
-        if not path.exists():
-            raise AgentFileError(f"{folder}: no {WEIGHTS_FILE}, the saved networks are missing")
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                state = torch.load(path, map_location="cpu", weights_only=True)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError,
-                zipfile.BadZipFile, AttributeError) as exc:
-            raise AgentFileError(f"{path}: damaged or not a weights file ({exc})") from exc
-        if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
-                                                   for v in state.values()):
-            raise AgentFileError(f"{path}: not a state_dict of tensors")
+        state = read_weights(path, "networks")
         for name, net in self.nets.items():
             part = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
             try:
@@ -323,11 +315,7 @@ class TorchRLPPOAgent(TorchRLAgent):
             collector.shutdown()
 
     def sample_actions(self, states, rng):
-        logits = self.action_values(states)
-        p = np.exp(logits - logits.max(axis=1, keepdims=True))
-        cdf = np.cumsum(p / p.sum(axis=1, keepdims=True), axis=1)
-        u = rng.random(len(states))[:, None]
-        return np.minimum((u > cdf).sum(axis=1), 3).astype(np.int64)
+        return sample_from_logits(self.action_values(states), rng)
 
 
 @declared
@@ -406,9 +394,3 @@ class TorchRLDQNAgent(TorchRLAgent):
                     bar.update(min(data.numel(), budget - bar.n))
         finally:
             collector.shutdown()
-
-    def sample_actions(self, states, rng, epsilon: float = 0.05):
-        actions = self.predict(states)
-        explore = rng.random(len(actions)) < epsilon
-        actions[explore] = rng.integers(0, 4, size=int(explore.sum()))
-        return actions
