@@ -52,7 +52,8 @@ BOOL = OneOf(True, False)
 SB3_MATCHED = {
     "rllib-ppo": {"learning_rate": 3e-4, "n_steps": 128, "batch_size": 256, "n_epochs": 4,
                   "gae_lambda": 0.95, "ent_coef": 0.01, "clip_epsilon": 0.2,
-                  "vf_coef": 0.5, "kl_coef": 0.0, "vf_clip": 1e9, "max_grad_norm": 0.5},
+                  "vf_coef": 0.5, "kl_coef": 0.0, "vf_clip": 1e9, "max_grad_norm": 0.5,
+                  "vf_share_layers": False},
     "rllib-dqn": {"learning_rate": 5e-4, "buffer_size": 200_000, "batch_size": 256,
                   "learning_starts": 10_000, "target_update_interval": 8_000,
                   "replay_ratio": 8.0, "exploration_fraction": 0.2, "double_dqn": False,
@@ -115,6 +116,10 @@ class RLlibAgent(Agent):
     def _algorithm_config(self):
         raise NotImplementedError
 
+    def _model_config(self) -> dict:
+        """The subclass's own fields of RLlib's ``DefaultModelConfig``."""
+        return {}
+
     def _config(self):
         from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 
@@ -129,7 +134,8 @@ class RLlibAgent(Agent):
                                gym_env_vectorize_mode="vector_entry_point")
                   .learners(num_learners=0)
                   .rl_module(model_config=DefaultModelConfig(
-                      fcnet_hiddens=list(self.net_arch), fcnet_activation=self.activation))
+                      fcnet_hiddens=list(self.net_arch), fcnet_activation=self.activation,
+                      **self._model_config()))
                   .debugging(seed=self.seed, log_level="ERROR"))
         if self.max_grad_norm > 0:
             config = config.training(grad_clip=self.max_grad_norm, grad_clip_by="global_norm")
@@ -242,7 +248,8 @@ class RLlibPPOAgent(RLlibAgent):
     constraints = {**RLlibAgent.constraints, "n_steps": Int(2), "batch_size": Int(2),
                    "n_epochs": Int(1), "gae_lambda": Real(0.0, 1.0), "ent_coef": Real(0.0),
                    "clip_epsilon": Real(0.0, open_low=True), "vf_coef": Real(0.0),
-                   "kl_coef": Real(0.0), "vf_clip": Real(0.0, open_low=True)}
+                   "kl_coef": Real(0.0), "vf_clip": Real(0.0, open_low=True),
+                   "vf_share_layers": BOOL}
     learning_rate: float = 5e-5
     n_steps: int = 250  # 16 worlds x 250 = RLlib's train_batch_size of 4,000
     batch_size: int = 128
@@ -253,8 +260,13 @@ class RLlibPPOAgent(RLlibAgent):
     vf_coef: float = 1.0
     kl_coef: float = 0.2
     vf_clip: float = 10.0
+    # RLlib's default: the value head sits on the policy's hidden layers (SB3: two networks).
+    vf_share_layers: bool = True
     net_arch: tuple[int, ...] = (256, 256)
     n_envs: int = 16
+
+    def _model_config(self) -> dict:
+        return {"vf_share_layers": self.vf_share_layers}
 
     def _algorithm_config(self):
         from ray.rllib.algorithms.ppo import PPOConfig

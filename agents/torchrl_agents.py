@@ -21,7 +21,6 @@ Saved as the networks' ``state_dict`` (``torch.save``), read back with ``weights
 
 from __future__ import annotations
 
-import gc
 import logging
 from pathlib import Path
 
@@ -44,8 +43,6 @@ from dzenv.plumbing.params import Int, IntList, OneOf, Real, check_int, declared
 from dzenv.wrappers import EGOCENTRIC_CONSTRAINTS, egocentric_states
 
 WEIGHTS_FILE = "networks.pt"
-# Frames between two garbage collections while training (automatic collection is off then).
-GC_EVERY = 20_000
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 BOOL = OneOf(True, False)
 
@@ -137,8 +134,13 @@ class TorchRLAgent(Agent):
         venv = EpisodeRows(DisasterZoneVectorEnv(
             self.env_config, self.n_envs, radius=self.radius, time_scalar=self.time_scalar,
             time_levels=self.time_levels, autoreset_mode="same-step"), self.reward_scale)
+        # GymWrapper plays a probe step (reset, random step, reset) to learn the info keys: the
+        # worlds are seeded first so that it plays a known layout, and an episode it happens
+        # to finish is not a row of the learning curve.
+        venv.reset(seed=self.seed)
         env = GymWrapper(venv, device="cpu", categorical_action_encoding=True)
         env.set_seed(self.seed)
+        venv.rows.clear()
         return venv, env
 
     def learn(self, budget: int, progress: bool = False) -> pd.DataFrame:
@@ -147,11 +149,6 @@ class TorchRLAgent(Agent):
         check_int("budget", budget, 1)
         torch.set_num_threads(1)
         nets = self.nets  # built (and seeded) before anything draws from torch's generator
-        # Finalisers of TorchRL objects, run by garbage collections that fall at no fixed point
-        # (they follow the process's allocation counts), drew from torch's generator
-        # mid-training: two trainings of one seed learnt otherwise. So automatic collection is
-        # off while training and the loops collect at fixed points (``_tidy``).
-        gc.collect()
         torch.manual_seed(self.seed)
         venv, env = self._make_env()
         bar = None
@@ -159,13 +156,9 @@ class TorchRLAgent(Agent):
             from tqdm.auto import tqdm
 
             bar = tqdm(total=budget, desc=self.name, unit="step", leave=False)
-        was_enabled = gc.isenabled()
-        gc.disable()
         try:
             self._train(nets, env, budget, bar)
         finally:
-            if was_enabled:
-                gc.enable()
             if bar is not None:
                 bar.close()
             env.close()
@@ -174,19 +167,6 @@ class TorchRLAgent(Agent):
 
     def _train(self, nets, env, budget: int, bar) -> None:
         raise NotImplementedError
-
-    def _reseed(self) -> None:
-        """Seeds torch's generator again once every part is built: building TorchRL's parts
-        (spec inference, the collector's trial forward) drew from it a varying number of times
-        after another training in the same process, so two trainings of one seed differed."""
-        torch.manual_seed(self.seed)
-
-    @staticmethod
-    def _tidy(before: int, after: int) -> None:
-        """A full garbage collection each time the frames seen pass a multiple of
-        ``GC_EVERY``: the same points in every training of a seed."""
-        if before // GC_EVERY != after // GC_EVERY:
-            gc.collect()
 
     def _optimizer(self, params) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=self.learning_rate, eps=self.adam_eps)
@@ -290,12 +270,8 @@ class TorchRLPPOAgent(TorchRLAgent):
                               total_frames=-(-budget // frames) * frames)
         buffer = ReplayBuffer(storage=LazyTensorStorage(frames),
                               sampler=SamplerWithoutReplacement(), batch_size=self.batch_size)
-        seen = 0
-        self._reseed()
         try:
             for data in collector:
-                self._tidy(seen, seen + data.numel())
-                seen += data.numel()
                 if not self.advantage_per_epoch:
                     with torch.no_grad():
                         advantage(data)
@@ -377,11 +353,9 @@ class TorchRLDQNAgent(TorchRLAgent):
                               init_random_frames=-(-self.learning_starts // frames) * frames,
                               auto_register_policy_transforms=False)
         seen = 0
-        self._reseed()
         try:
             for data in collector:
                 buffer.extend(data.reshape(-1))
-                self._tidy(seen, seen + data.numel())
                 seen += data.numel()
                 greedy.step(data.numel())
                 if seen >= self.learning_starts:

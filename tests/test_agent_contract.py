@@ -36,10 +36,8 @@ def _installed(name: str) -> bool:
     return not agent_class(name).missing() or bool(os.environ.get("DZRULES_REQUIRE_RLLIB"))
 
 
-# Each checked in a process of its own: two trainings of one seed in a process where other
-# torch trainings ran before can differ for these (found, not explained: docs/agents.md); in a
-# fresh process they agree, and a study cell's result is its own process's.
-OWN_PROCESS = ("torchrl-ppo", "torchrl-dqn", "rllib-ppo", "rllib-dqn")
+# RLlib's agents are each checked in a process of its own: each starts a local Ray.
+OWN_PROCESS = ("rllib-ppo", "rllib-dqn")
 
 
 @pytest.mark.parametrize("name", available_agents())

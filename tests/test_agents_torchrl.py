@@ -103,3 +103,27 @@ def test_the_collector_sees_each_episode_s_last_observation_and_the_next_s_first
     # The time-left feature (last) restarts at 1 after an episode ends.
     assert torch.all(cur[:, 1:][done[:, :-1]][:, -1] == 1.0)
     assert len(venv.rows) == int(done.sum())
+
+
+def test_the_wrapper_s_probe_step_is_no_row_of_the_curve(monkeypatch):
+    """GymWrapper plays random steps to learn the info keys when it wraps the env; an episode
+    they finish must not reach the learning curve (it once made two trainings of one seed
+    return curves of other lengths). With seed 23 and 8 worlds the probe finishes one."""
+    import torch
+
+    from agents.episode_rows import EpisodeRows
+
+    finished = []
+    step = EpisodeRows.step
+
+    def counting(self, actions):
+        out = step(self, actions)
+        finished.append(len(self.rows))
+        return out
+
+    monkeypatch.setattr(EpisodeRows, "step", counting)
+    torch.manual_seed(23)  # the probe's actions: as learn() seeds them
+    venv, env = make_agent("torchrl-dqn", CHECK_WORLD, seed=23, n_envs=8)._make_env()
+    assert finished and finished[-1] >= 1  # the probe did finish an episode
+    assert venv.rows == []
+    env.close()
