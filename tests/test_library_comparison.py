@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pandas as pd
 
-from benchmarks.scripts.libraries import comparison, library_of, main
+from benchmarks.scripts.libraries import comparison, curve_rescue, library_of, main
 
 
 def test_library_of_reads_the_prefix():
@@ -31,7 +32,8 @@ def test_paired_differences_to_the_best_library(tmp_path, capsys):
     rows = []
     for seed in range(5):
         for agent, rescue in (("ppo", 0.7 + 0.01 * seed), ("torchrl-ppo", 0.6 + 0.01 * seed)):
-            rows.append({"agent": agent, "extractor": "tree", "seed": seed, "status": "ok",
+            rows.append({"preset": "p", "agent": agent, "extractor": "tree", "seed": seed,
+                         "status": "ok",
                          "agent_rescue_rate": rescue, "agent_explore_rescue_rate": rescue,
                          "agent_mean_return": -100.0, "training_seconds": 10.0,
                          "fidelity_weighted": 0.5, "rules_rescue_rate": 0.4})
@@ -45,3 +47,37 @@ def test_paired_differences_to_the_best_library(tmp_path, capsys):
     assert main(["--study", str(study)]) == 0
     assert "| ppo | 0.7000 | 0.7100 |" in capsys.readouterr().out
     assert main(["--study", str(tmp_path / "nothing")]) == 2
+
+
+def test_the_curve_at_a_time_reads_the_episodes_that_ended_just_before_it():
+    # Ten episodes of 10 steps in 100 s: episode i ends at 10 (i + 1) s. The first five rescue
+    # nothing, the last five all 4 survivors.
+    curve = pd.DataFrame({"episode": range(10), "return": 0.0, "steps": 10,
+                          "rescued": [0] * 5 + [4] * 5, "battery_out": False})
+    assert curve_rescue(curve, 4, 100.0, at=50.0, window=0.2) == 0.0  # episodes 4 (40 s), 5
+    assert curve_rescue(curve, 4, 100.0, at=100.0, window=0.2) == 1.0
+    assert curve_rescue(curve, 4, 100.0, at=60.0, window=0.25) == 0.5  # ends at 50 s and 60 s
+    assert math.isnan(curve_rescue(curve, 4, 100.0, at=5.0))  # no episode had ended
+
+
+def test_equal_time_figures_come_from_each_agent_s_curve(tmp_path):
+    rows = [{"preset": "p", "agent": agent, "extractor": "tree", "seed": 0, "status": "ok",
+             "agent_rescue_rate": 0.5, "agent_explore_rescue_rate": 0.5,
+             "agent_mean_return": -100.0, "training_seconds": seconds,
+             "fidelity_weighted": 0.5, "rules_rescue_rate": 0.4}
+            for agent, seconds in (("ppo", 50.0), ("torchrl-ppo", 100.0))]
+    study = _study(tmp_path, rows)
+    for agent, seconds in (("ppo", 50.0), ("torchrl-ppo", 100.0)):
+        folder = study / "agents" / "p" / agent / "seed0"
+        folder.mkdir(parents=True)
+        (folder / "training.json").write_text(json.dumps(
+            {"training_seconds": seconds, "settings": {"env": {"n_survivors": 4}}}))
+        pd.DataFrame({"episode": range(10), "return": 0.0, "steps": 10,
+                      "rescued": [0] * 5 + [4] * 5, "battery_out": False}).to_csv(
+            folder / "curve.csv", index=False)
+    got = comparison(study, None)[0].set_index("agent")
+    assert (got["equal_time_s"] == 50.0).all()
+    # torchrl-ppo at 50 of its 100 s is still in its first, rescue-less half.
+    assert got.loc["torchrl-ppo", "curve_rescue_at_equal_time"] == 0.0
+    assert got.loc["torchrl-ppo", "curve_rescue_at_end"] == 1.0
+    assert got.loc["ppo", "curve_rescue_at_equal_time"] == 1.0

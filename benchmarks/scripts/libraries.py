@@ -52,6 +52,38 @@ def _budgets(study: Path) -> dict[str, int]:
     return out
 
 
+def curve_rescue(curve: pd.DataFrame, n_survivors: int, seconds: float, at: float,
+                 window: float = 0.1) -> float:
+    """The rescue rate of the training episodes that ended in the last ``window`` of the first
+    ``at`` seconds of a training that took ``seconds``; an episode's end time is taken as
+    proportional to the environment steps before it (a training's steps per second are about
+    constant once it learns)."""
+    if curve.empty or seconds <= 0:
+        return math.nan
+    ended = curve["steps"].cumsum().to_numpy() / curve["steps"].sum() * seconds
+    pick = (ended > (1 - window) * at) & (ended <= at)
+    if not pick.any():
+        return math.nan
+    return float(curve["rescued"].to_numpy()[pick].sum() / (n_survivors * pick.sum()))
+
+
+def _equal_time(study: Path, agents: dict[str, str], at: float) -> dict[str, float]:
+    """Per agent (name -> preset), the mean over seeds of ``curve_rescue`` at ``at`` seconds,
+    from each trained agent's curve.csv and training.json."""
+    import json
+
+    out = {}
+    for agent, preset in agents.items():
+        rates = []
+        for folder in sorted((study / "agents" / preset / agent).glob("seed*")):
+            training = json.loads((folder / "training.json").read_text())
+            n = int(training["settings"]["env"].get("n_survivors", 4))
+            rates.append(curve_rescue(pd.read_csv(folder / "curve.csv"), n,
+                                      float(training["training_seconds"]), at))
+        out[agent] = float(pd.Series(rates, dtype=float).mean()) if rates else math.nan
+    return out
+
+
 def _ci(values: pd.Series) -> str:
     mean, low, high = bootstrap_ci(values.to_numpy(dtype=float))
     if len(values) < 2:
@@ -99,6 +131,19 @@ def comparison(study: Path, baseline: Path | None,
             "best_rules_fidelity_weighted": best_rules.mean(),
             "rules_rescue": cells["rules_rescue_rate"].mean()})
     table = pd.DataFrame(rows)
+    # At equal wall-clock time: each library's training curve when the fastest library of its
+    # algorithm had finished (and, to compare like with like, each at its own end).
+    table["equal_time_s"] = table.groupby("algorithm")["training_s"].transform("min")
+    presets = ok.drop_duplicates("agent").set_index("agent")["preset"].to_dict()
+    for _, group in table.groupby("algorithm"):
+        at = float(group["equal_time_s"].iloc[0])
+        names = {a: presets[a] for a in group["agent"]}
+        equal = _equal_time(study, names, at)
+        table.loc[group.index, "curve_rescue_at_equal_time"] = group["agent"].map(equal)
+        own = {a: _equal_time(study, {a: presets[a]},
+                              float(group.loc[group["agent"] == a, "training_s"].iloc[0]))[a]
+               for a in group["agent"]}
+        table.loc[group.index, "curve_rescue_at_end"] = group["agent"].map(own)
     diffs = []
     for _, row in table.iterrows():
         group = table[table["algorithm"] == row["algorithm"]]
@@ -129,15 +174,19 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
         lines.append("")
     cols = ["algorithm", "library", "seeds", "budget", "rescue", "difference_to_best",
             "exploring_rescue", "return", "normalised_return", "training_s", "steps_per_s",
-            "best_rules_fidelity_weighted", "rules_rescue"]
+            "best_rules_fidelity_weighted", "rules_rescue", "equal_time_s",
+            "curve_rescue_at_equal_time", "curve_rescue_at_end"]
     lines.append("| " + " | ".join(cols) + " |")
     lines.append("|" + "---|" * len(cols))
     for _, row in table.iterrows():
         cells = []
         for c in cols:
             v = row[c]
+            if c == "budget":
+                cells.append("" if pd.isna(v) else f"{int(v):,}")
+                continue
             cells.append(f"{v:.4f}" if isinstance(v, float) and c not in (
-                "training_s", "steps_per_s", "return") else
+                "training_s", "steps_per_s", "return", "equal_time_s") else
                 f"{v:.1f}" if isinstance(v, float) else str(v))
         lines.append("| " + " | ".join(cells) + " |")
     seeds = per_seed(study, list(table["agent"]))
@@ -151,7 +200,13 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
               "difference_to_best: paired by seed, to the library of the same algorithm with "
               "the highest mean; training_s and steps_per_s: the cells' training wall time, "
               "beside whatever else the study ran at once; best_rules_fidelity_weighted: the "
-              "highest weighted fidelity among the study's extractors, per seed, averaged."]
+              "highest weighted fidelity among the study's extractors, per seed, averaged; "
+              "curve_rescue_at_equal_time: the rescue rate of the training episodes (exploring, "
+              "on training layouts) that ended in the last tenth of the first equal_time_s "
+              "seconds of each training, equal_time_s being the fastest library's mean "
+              "training time for that algorithm (an episode's end time taken as proportional "
+              "to the steps before it); curve_rescue_at_end: the same over the last tenth of "
+              "each training's own time."]
     return "\n".join(lines) + "\n"
 
 
