@@ -36,6 +36,8 @@ SHOWN = (
     ("static_pct", "static violations %", "{:.2f}"),
     ("n_rules", "rules", "{:.0f}"),
     ("n_conditions", "conditions", "{:.0f}"),
+    ("rules_read_mean", "rules read per decision", "{:.2f}"),
+    ("conditions_read_mean", "conditions read per decision", "{:.2f}"),
     ("agent_rescue_rate", "agent's rescue", "{:.4f}"),
 )
 

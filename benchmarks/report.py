@@ -27,7 +27,8 @@ HEADLINE = ["valid_pct", "obstacle_pct", "static_pct", "fidelity", "fidelity_wei
             "coverage", "rules_rescue_rate", "rules_default_pct", "rules_fallback_rescue_rate",
             "agent_rescue_rate", "agent_explore_rescue_rate", "rules_mean_return",
             "agent_mean_return",
-            "n_rules", "n_conditions", "text_lines", "training_seconds", "warmup_seconds",
+            "n_rules", "n_conditions", "rules_read_mean", "conditions_read_mean", "text_lines",
+            "training_seconds", "warmup_seconds",
             "extraction_seconds"]
 _NOT_METRICS = set(ID_COLUMNS) | {"status", "error", "stage"}
 
@@ -79,6 +80,13 @@ GLOSSARY = {
     "n_rules": ("rules in the rule set", "count", "lower (for the same fidelity)"),
     "n_conditions": ("size of the rules: predicates, or listed states for exact-state rules",
                      "count", "lower (for the same fidelity)"),
+    "rules_read_mean": ("rules a reader goes through, in order, to the one that decides a "
+                        "held-out state (all of them where none fires): how long simulating "
+                        "one decision by hand takes", "rules", "lower"),
+    "conditions_read_mean": ("conditions of those rules (each read in full: an upper bound)",
+                             "conditions", "lower"),
+    "conditions_per_rule": ("conditions per rule, n_conditions / n_rules", "conditions",
+                            "lower"),
     "text_lines": ("lines of the rules written in the thesis's text format", "lines", "lower"),
     "training_seconds": ("wall-clock training time, after a warm-up (compilation excluded)",
                          "s", "lower"),

@@ -43,6 +43,8 @@ GROUPS = (
                   ("obstacle_pct", "obstacle %"), ("static_pct", "static %"))),
     ("size", (("n_rules", "rules"), ("n_conditions", "conditions"),
               ("text_lines", "text lines"))),
+    ("simulatability", (("rules_read_mean", "rules read"),
+                        ("conditions_read_mean", "conditions read"))),
     ("cost", (("training_seconds", "training s"), ("extraction_seconds", "extraction s"))),
 )
 

@@ -62,6 +62,9 @@ RECORD_KEYS = (
     # left to reach, a return-maximising agent camps on a charger by bumping (each bump costs
     # the move penalty only, a step away and back more): a static violation by design.
     "valid_pct_reachable", "reachable_pairs_pct",
+    # Simulatability: what a person reads to decide one held-out state by hand, going down
+    # the list to the first rule that fires (every rule where none does).
+    "rules_read_mean", "conditions_read_mean", "conditions_per_rule",
 )
 # The keys that need episodes played (NaN with ``score(..., policy=False)``).
 POLICY_KEYS = ("rules_mean_return", "rules_rescue_rate", "rules_success_rate",
@@ -224,6 +227,27 @@ def largest_rule(ruleset: RuleSet, states: StateBatch | None = None) -> dict:
     top = int(np.argmax(counts))
     return {"largest_rule_share": float(counts[top] / counts.sum()),
             "largest_rule_action": float(ruleset.rules[top].action)}
+
+
+def simulatability(ruleset: RuleSet, states: StateBatch) -> dict:
+    """``rules_read_mean``: the rules a reader goes through, in order, to the one that decides a
+    state (all of them where none fires), averaged over ``states``; ``conditions_read_mean``:
+    the conditions of those rules (each read in full, an upper bound: a reader may stop at a
+    conjunction's first false condition); ``conditions_per_rule``: ``n_conditions / n_rules``.
+    An exact-state rule counts its states as conditions. NaN without rules or states."""
+    n_rules = len(ruleset)
+    if not n_rules:
+        return dict.fromkeys(("rules_read_mean", "conditions_read_mean",
+                              "conditions_per_rule"), math.nan)
+    per_rule = np.array([r.n_conditions for r in ruleset.rules], dtype=np.float64)
+    out = {"conditions_per_rule": float(per_rule.mean())}
+    if not len(states):
+        return {**out, "rules_read_mean": math.nan, "conditions_read_mean": math.nan}
+    first = ruleset.which_rule(states)
+    read = np.where(first == NO_RULE, n_rules, first + 1)  # rules read, the deciding one too
+    upto = np.concatenate([[0.0], np.cumsum(per_rule)])
+    return {**out, "rules_read_mean": float(read.mean()),
+            "conditions_read_mean": float(upto[read].mean())}
 
 
 def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.ndarray,
@@ -404,6 +428,7 @@ class RuleValidator(Declared):
             for name in ("valid_pct", "obstacle_pct", "static_pct"):
                 rec[f"{name}_{suffix}"] = both[order][name]
         rec.update(largest_rule(ruleset, states))
+        rec.update(simulatability(ruleset, states))
         if experience is not None and len(experience.states):
             tr = fidelity_coverage(ruleset, experience.states, experience.actions)
             tr.pop("fidelity_weighted")

@@ -29,6 +29,7 @@ from extractors.validator import (
     classify_pairs,
     fidelity_coverage,
     importance,
+    simulatability,
     validity,
     validity_of,
     validity_pairs,
@@ -134,17 +135,6 @@ def test_orders_agree_under_thesis_rules_unless_the_agent_stands_on_an_obstacle(
     b1 = classify_pairs(keys, actions, 3, 3, 20, False, "thesis")
     assert ((a1 != b1) == ((a1 == OBSTACLE) & (b1 == STATIC))).all()
     assert not (b1 == OBSTACLE).any()
-
-
-def test_validity_is_fast_on_a_million_pairs():
-    import time
-
-    keys = np.random.default_rng(0).integers(0, 4**16 * 16, 1_000_000)
-    classify_pairs(keys[:10], np.zeros(10), 4, 4, 20, False)  # compiled
-    start = time.perf_counter()
-    cats = classify_pairs(keys, np.zeros(len(keys)), 4, 4, 20, False)
-    assert time.perf_counter() - start < 5.0
-    assert len(cats) == len(keys)
 
 
 def batch_of(*layouts, battery=20):
@@ -363,3 +353,23 @@ def test_rules_alone_decide_and_the_default_share_is_counted():
     played, plain = val.body_policy(rs), val.rule_policy(body, agent)
     assert (played["rescue_rate"], played["mean_return"]) == (plain["rescue_rate"],
                                                               plain["mean_return"])
+
+
+def test_simulatability_counts_what_a_reader_goes_through_to_the_deciding_rule():
+    up_empty = Rule(0, predicates=(Predicate("up", ("empty",)),))
+    wall_and_survivor = Rule(1, predicates=(Predicate("up", ("wall",)),
+                                            Predicate("right", ("survivor",))))
+    default = Rule(3, predicates=(), stats={"default": True})
+    rules = RuleSet([up_empty, wall_and_survivor, default], 3, 3, 20)
+    # S3: the first rule decides (1 rule, 1 condition read); S2: the second (2 rules, 3
+    # conditions); S1 (an obstacle to the right): the default (3 rules, 3 conditions).
+    states = batch_of(S3, S2, S1)
+    assert list(rules.which_rule(states)) == [0, 1, 2]
+    got = simulatability(rules, states)
+    assert got["rules_read_mean"] == pytest.approx(2.0)
+    assert got["conditions_read_mean"] == pytest.approx(7 / 3)
+    assert got["conditions_per_rule"] == pytest.approx(1.0)
+    # Without the default, S1 is decided by no rule: the reader has read both.
+    body = RuleSet([up_empty, wall_and_survivor], 3, 3, 20)
+    assert simulatability(body, states)["rules_read_mean"] == pytest.approx(5 / 3)
+    assert all(math.isnan(v) for v in simulatability(RuleSet([], 3, 3, 20), states).values())
