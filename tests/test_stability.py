@@ -1,0 +1,56 @@
+"""The stability script: agreement between rule sets of different seeds, and of two experience
+samples of one agent, on one fixed set of held-out states."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.scripts.stability import agreement, main, measure, pairwise
+
+
+def test_agreement_plain_and_weighted():
+    a, b = np.array([0, 1, 2, 3]), np.array([0, 1, 0, 0])
+    assert agreement(a, b) == 0.5
+    assert agreement(a, b, np.array([3.0, 1.0, 0.0, 0.0])) == 1.0
+    assert agreement(a, b, np.array([0.0, 0.0, 1.0, 3.0])) == 0.0
+    assert math.isnan(agreement(a, b, np.zeros(4)))
+
+
+def test_pairwise_takes_every_pair_once():
+    acts = {0: np.array([0, 0, 0, 0]), 1: np.array([0, 0, 1, 1]), 2: np.array([1, 1, 1, 1])}
+    got = pairwise(acts, np.ones(4))
+    assert got["pairs"] == 3
+    assert got["plain"] == pytest.approx((0.5 + 0.0 + 0.5) / 3)
+    assert (got["plain_min"], got["plain_max"]) == (0.0, 0.5)
+    assert got["matrix"][1][1] == 1.0 and got["matrix"][0][2] == 0.0
+
+
+def test_a_tiny_study_s_rules_and_agents(tiny_study, capsys, tmp_path):
+    res = measure(tiny_study, "qtable", "tree", resample=True)
+    assert res["seeds"] == [0, 1] and res["states"] > 0
+    for key in ("rules", "agents"):
+        assert res[key]["pairs"] == 1 and 0.0 <= res[key]["plain"] <= 1.0
+    assert 0.0 <= res["resample"]["plain"] <= 1.0 and res["resample"]["n_rules"] >= 1
+    # Seed 0's rules against its own agent on its own held-out states: the cell's fidelity.
+    import json
+
+    metrics = json.loads((tiny_study / "cells/tiny/qtable/tree/seed0/metrics.json").read_text())
+    assert res["rules_vs_own_agent"][0] == pytest.approx(metrics["fidelity_weighted"])
+    assert main(["--study", str(tiny_study), "--agent", "qtable", "--extractor", "tree",
+                 "--plot", str(tmp_path / "s.png")]) == 0
+    assert "rule sets of different seeds" in capsys.readouterr().out
+    assert (tmp_path / "s.png").stat().st_size > 0
+
+
+def test_bad_names_are_one_line_errors(tiny_study, capsys):
+    assert main(["--study", str(tiny_study), "--agent", "qtable", "--extractor", "nope"]) == 2
+    assert "no cells of agent 'qtable' with extractor 'nope'" in capsys.readouterr().err
+    assert main(["--study", str(tiny_study), "--agent", "qtable", "--extractor", "tree",
+                 "--seeds", "0", "7"]) == 2
+    assert "seed(s) [7]" in capsys.readouterr().err
+    assert main(["--study", str(tiny_study), "--agent", "qtable", "--extractor", "tree",
+                 "--seeds", "0"]) == 2
+    assert "two seeds or more" in capsys.readouterr().err
