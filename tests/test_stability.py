@@ -54,3 +54,13 @@ def test_bad_names_are_one_line_errors(tiny_study, capsys):
     assert main(["--study", str(tiny_study), "--agent", "qtable", "--extractor", "tree",
                  "--seeds", "0"]) == 2
     assert "two seeds or more" in capsys.readouterr().err
+
+
+def test_refitting_on_the_study_s_own_sample_gives_the_published_rules(tiny_study, monkeypatch):
+    """The resample path is the study's: on the cell's own experience seed it rebuilds the
+    published rule set, so whatever a second sample changes is the sample's doing."""
+    import benchmarks.scripts.stability as stability
+
+    monkeypatch.setattr(stability, "RESAMPLE_OFFSET", 0)
+    res = measure(tiny_study, "qtable", "tree", seeds=[0], resample=True)
+    assert res["resample"]["plain"] == 1.0 and res["resample"]["weighted"] == 1.0
