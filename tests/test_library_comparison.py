@@ -81,3 +81,15 @@ def test_equal_time_figures_come_from_each_agent_s_curve(tmp_path):
     assert got.loc["torchrl-ppo", "curve_rescue_at_equal_time"] == 0.0
     assert got.loc["torchrl-ppo", "curve_rescue_at_end"] == 1.0
     assert got.loc["ppo", "curve_rescue_at_equal_time"] == 1.0
+
+
+def test_no_curves_no_equal_time_figure(tmp_path):
+    """A published study keeps its curves local: the figure is NaN, not a crash."""
+    rows = [{"preset": "p", "agent": "ppo", "extractor": "tree", "seed": 0, "status": "ok",
+             "agent_rescue_rate": 0.5, "agent_explore_rescue_rate": 0.5,
+             "agent_mean_return": -100.0, "training_seconds": 10.0,
+             "fidelity_weighted": 0.5, "rules_rescue_rate": 0.4}]
+    study = _study(tmp_path, rows)
+    (study / "agents" / "p" / "ppo" / "seed0").mkdir(parents=True)
+    got = comparison(study, None)[0]
+    assert math.isnan(got.loc[0, "curve_rescue_at_equal_time"])

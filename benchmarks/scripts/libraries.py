@@ -69,13 +69,16 @@ def curve_rescue(curve: pd.DataFrame, n_survivors: int, seconds: float, at: floa
 
 def _equal_time(study: Path, agents: dict[str, str], at: float) -> dict[str, float]:
     """Per agent (name -> preset), the mean over seeds of ``curve_rescue`` at ``at`` seconds,
-    from each trained agent's curve.csv and training.json."""
+    from each trained agent's curve.csv and training.json (NaN where a published study left the
+    curves local: .gitignore's size budget)."""
     import json
 
     out = {}
     for agent, preset in agents.items():
         rates = []
         for folder in sorted((study / "agents" / preset / agent).glob("seed*")):
+            if not (folder / "curve.csv").is_file() or not (folder / "training.json").is_file():
+                continue
             training = json.loads((folder / "training.json").read_text())
             n = int(training["settings"]["env"].get("n_survivors", 4))
             rates.append(curve_rescue(pd.read_csv(folder / "curve.csv"), n,
@@ -206,7 +209,8 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
               "seconds of each training, equal_time_s being the fastest library's mean "
               "training time for that algorithm (an episode's end time taken as proportional "
               "to the steps before it); curve_rescue_at_end: the same over the last tenth of "
-              "each training's own time."]
+              "each training's own time; both read the agents' curve.csv, which published "
+              "studies keep local (.gitignore), so a fresh clone shows nan there."]
     return "\n".join(lines) + "\n"
 
 
