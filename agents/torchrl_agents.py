@@ -134,9 +134,10 @@ class TorchRLAgent(Agent):
         venv = EpisodeRows(DisasterZoneVectorEnv(
             self.env_config, self.n_envs, radius=self.radius, time_scalar=self.time_scalar,
             time_levels=self.time_levels, autoreset_mode="same-step"), self.reward_scale)
-        # GymWrapper plays a probe step (reset, random step, reset) to learn the info keys: the
-        # worlds are seeded first so that it plays a known layout, and an episode it happens
-        # to finish is not a row of the learning curve.
+        # GymWrapper plays a probe to learn the info keys and check the specs (reset, a random
+        # step, reset, then up to 3 random steps): the worlds are seeded first, so that it plays
+        # known layouts and draws a fixed number of actions, and an episode it happens to finish
+        # is not a row of the learning curve.
         venv.reset(seed=self.seed)
         env = GymWrapper(venv, device="cpu", categorical_action_encoding=True)
         env.set_seed(self.seed)
