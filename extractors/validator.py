@@ -360,6 +360,11 @@ class RuleValidator(Declared):
                               max_episode_steps=self.step_cap)
         return float(res["rescue_rate"])
 
+    def heldout(self, agent) -> tuple[StateBatch, np.ndarray, np.ndarray]:
+        """The held-out states the validator scores rules on for ``agent`` (cached), the agent's
+        actions there and its importance weights: what ``score`` compares rules against."""
+        return self._agent_data(agent, need_eval=False)[:3]
+
     def agent_evaluation(self, agent) -> dict:
         """``evaluate_agent`` on the same held-out episodes as the rule policy (cached), so the
         rules and the agent they explain are compared episode for episode. Besides

@@ -58,19 +58,14 @@ def one_hot(x: np.ndarray, cols: list[int]) -> np.ndarray:
 
 
 def measure(study: Path, agent_name: str, seed: int) -> list[dict]:
-    from agents import load_agent
-    from dzenv.config import EnvConfig
+    from benchmarks.play import load_context
     from extractors.base import importance
     from extractors.experience import collect_experience
-    from extractors.validator import RuleValidator
 
     cell = next(study.glob(f"cells/*/{agent_name}/*/seed{seed}/config.json"))
-    config = json.loads(cell.read_text())
-    settings = config["settings"]
-    cfg = EnvConfig(**settings["env"])
-    agent = load_agent(study / config["agent_dir"] / "agent")
-    validator = RuleValidator(cfg, seed, **settings["validator"])
-    states, actions, weights, _ = validator._agent_data(agent, need_eval=False)
+    settings = json.loads(cell.read_text())["settings"]
+    agent, cfg, validator = load_context(cell.parent, study)
+    states, actions, weights = validator.heldout(agent)
     experience = collect_experience(agent, cfg, seed=seed, **settings["experience"])
     x_test = states.symbolic(cfg.max_battery)
     x_train = experience.states.symbolic(cfg.max_battery)

@@ -67,24 +67,27 @@ def curve_rescue(curve: pd.DataFrame, n_survivors: int, seconds: float, at: floa
     return float(curve["rescued"].to_numpy()[pick].sum() / (n_survivors * pick.sum()))
 
 
-def _equal_time(study: Path, agents: dict[str, str], at: float) -> dict[str, float]:
-    """Per agent (name -> preset), the mean over seeds of ``curve_rescue`` at ``at`` seconds,
-    from each trained agent's curve.csv and training.json (NaN where a published study left the
-    curves local: .gitignore's size budget)."""
+def _curves(study: Path, agent: str, preset: str) -> list[tuple[pd.DataFrame, int, float]]:
+    """(curve, survivors, training seconds) of each trained seed of ``agent``, from its
+    curve.csv and training.json; none where a published study left the curves local
+    (.gitignore's size budget)."""
     import json
 
-    out = {}
-    for agent, preset in agents.items():
-        rates = []
-        for folder in sorted((study / "agents" / preset / agent).glob("seed*")):
-            if not (folder / "curve.csv").is_file() or not (folder / "training.json").is_file():
-                continue
-            training = json.loads((folder / "training.json").read_text())
-            n = int(training["settings"]["env"].get("n_survivors", 4))
-            rates.append(curve_rescue(pd.read_csv(folder / "curve.csv"), n,
-                                      float(training["training_seconds"]), at))
-        out[agent] = float(pd.Series(rates, dtype=float).mean()) if rates else math.nan
+    out = []
+    for folder in sorted((study / "agents" / preset / agent).glob("seed*")):
+        if not (folder / "curve.csv").is_file() or not (folder / "training.json").is_file():
+            continue
+        training = json.loads((folder / "training.json").read_text())
+        out.append((pd.read_csv(folder / "curve.csv"),
+                    int(training["settings"]["env"].get("n_survivors", 4)),
+                    float(training["training_seconds"])))
     return out
+
+
+def _mean_curve_rescue(curves: list, at: float) -> float:
+    """The mean over seeds of ``curve_rescue`` at ``at`` seconds; NaN without curves."""
+    rates = [curve_rescue(c, n, sec, at) for c, n, sec in curves]
+    return float(pd.Series(rates, dtype=float).mean()) if rates else math.nan
 
 
 def _ci(values: pd.Series) -> str:
@@ -138,15 +141,11 @@ def comparison(study: Path, baseline: Path | None,
     # algorithm had finished (and, to compare like with like, each at its own end).
     table["equal_time_s"] = table.groupby("algorithm")["training_s"].transform("min")
     presets = ok.drop_duplicates("agent").set_index("agent")["preset"].to_dict()
-    for _, group in table.groupby("algorithm"):
-        at = float(group["equal_time_s"].iloc[0])
-        names = {a: presets[a] for a in group["agent"]}
-        equal = _equal_time(study, names, at)
-        table.loc[group.index, "curve_rescue_at_equal_time"] = group["agent"].map(equal)
-        own = {a: _equal_time(study, {a: presets[a]},
-                              float(group.loc[group["agent"] == a, "training_s"].iloc[0]))[a]
-               for a in group["agent"]}
-        table.loc[group.index, "curve_rescue_at_end"] = group["agent"].map(own)
+    for i, row in table.iterrows():
+        curves = _curves(study, row["agent"], presets[row["agent"]])
+        table.loc[i, "curve_rescue_at_equal_time"] = _mean_curve_rescue(curves,
+                                                                        row["equal_time_s"])
+        table.loc[i, "curve_rescue_at_end"] = _mean_curve_rescue(curves, row["training_s"])
     diffs = []
     for _, row in table.iterrows():
         group = table[table["algorithm"] == row["algorithm"]]
@@ -208,8 +207,8 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
               "on training layouts) that ended in the last tenth of the first equal_time_s "
               "seconds of each training, equal_time_s being the fastest library's mean "
               "training time for that algorithm (an episode's end time taken as proportional "
-              "to the steps before it); curve_rescue_at_end: the same over the last tenth of "
-              "each training's own time; both read the agents' curve.csv, which published "
+              "to the steps before it); curve_rescue_at_end: the same at the agent's own mean "
+              "training time; both read the agents' curve.csv, which published "
               "studies keep local (.gitignore), so a fresh clone shows nan there."]
     return "\n".join(lines) + "\n"
 

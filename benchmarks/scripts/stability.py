@@ -83,7 +83,6 @@ def measure(study: Path, agent_name: str, extractor: str, seeds: list[int] | Non
     from agents import load_agent
     from benchmarks.play import PlayError, load_context
     from extractors.formats import read_rules_json
-    from extractors.validator import heldout_states, importance
 
     preset, cells = _cells(study, agent_name, extractor, preset)
     seeds = sorted(cells) if seeds is None else seeds
@@ -98,9 +97,7 @@ def measure(study: Path, agent_name: str, extractor: str, seeds: list[int] | Non
         agent0, env_config, validator = load_context(ref, study)
     except PlayError as exc:
         raise StabilityError(str(exc)) from None
-    states = heldout_states(agent0, env_config, validator.n_heldout_episodes, validator.seed,
-                            validator.heldout_epsilon, validator.step_cap)
-    weights = importance(agent0.action_values(states))
+    states, _, weights = validator.heldout(agent0)
     rules = {s: read_rules_json(cells[s] / "rules.json").predict(states) for s in seeds}
     agents = {}
     for s in seeds:
