@@ -39,6 +39,7 @@ from dzenv.features import (
 from dzenv.keys import key_space_size, pack_key, pack_keys
 from dzenv.plumbing.files import atomic_path
 from dzenv.plumbing.params import AutoOr, Names, OneOf, check_int, declared
+from dzenv.vocabularies import vocabulary
 
 FAITHFUL_MODES = ("auto", True, False)
 VIEWS = ("auto", "state", "features")
@@ -52,6 +53,8 @@ _FEATURE_RESERVE = 1 << 16
 # the nearest survivor and charger, which the path directions supersede. On the thesis preset
 # (v1, 1,000,500 episodes) the smaller key (360,000 codes instead of 12,960,000) learns a
 # policy of higher return and rescue: results/benchmarks/qtable_features.md.
+# Vocabularies (dzenv.vocabularies) a table may key on by name: every feature a table can code.
+KEY_VOCABULARIES = ("perception", "concepts")
 KEY_FEATURES = ("up", "down", "left", "right", "here", "battery", "survivor_path",
                 "charger_path")
 # The thesis's learner: the rates of the state view (the faithful baseline).
@@ -71,8 +74,9 @@ class QTableAgent(Agent):
 
     Parameters: ``view="auto"`` ("state" | "features"; auto = "state" in faithful mode, else
     "features"), ``key_features="auto"`` (the feature view's key: a list of feature names;
-    "auto" is ``KEY_FEATURES``, None all ten; states that differ only in features left out
-    share a row),
+    "auto" is ``KEY_FEATURES``, None all ten, "perception" or "concepts" the features of that
+    vocabulary (``dzenv.vocabularies``); states that differ only in features left out share a
+    row),
     ``faithful="auto"`` (True/False; auto = faithful iff rules == "thesis" and the view is not
     "features"), the rates ``alpha, gamma, epsilon, epsilon_decay, epsilon_min,
     alpha_decay, alpha_min`` (decays per episode; 1 = off), None by default: ``rates`` then
@@ -96,7 +100,8 @@ class QTableAgent(Agent):
 
     name = "qtable"
     budget_unit = "episodes"
-    constraints = {"view": OneOf(*VIEWS), "key_features": AutoOr(Names(KEY_NAMES)),
+    constraints = {"view": OneOf(*VIEWS), "key_features": AutoOr(Names(KEY_NAMES),
+                                                                  ("auto",) + KEY_VOCABULARIES),
                    "faithful": OneOf(*FAITHFUL_MODES),
                    "zero_rows": OneOf(True, False), **rate_constraints(none_ok=True)}
     view: str = "auto"
@@ -136,7 +141,11 @@ class QTableAgent(Agent):
             raise ValueError("key_features chooses the feature view's key; the view here is "
                              f"{self.key_view!r} (set view='features', or leave key_features "
                              "'auto')")
-        names = KEY_FEATURES if self.key_features == "auto" else self.key_features
+        names = (KEY_FEATURES if self.key_features == "auto" else
+                 vocabulary(self.key_features).names if self.key_features in KEY_VOCABULARIES
+                 else self.key_features)
+        self.key_vocabulary = (self.key_features if self.key_features in KEY_VOCABULARIES
+                               else None)  # the named vocabulary keyed on, if one was named
         # A key naming a concept (dzenv.concepts) codes the longer vector; one over the rules'
         # vocabulary alone keeps its codes, so tables saved before concepts existed still load.
         self.with_concepts = names is not None and any(n not in FEATURE_NAMES for n in names)

@@ -38,7 +38,8 @@ DEFAULT_SIZES = (4, 8, 16, 32, 64, 128, 256)
 ROW_KEYS = ("valid_pct", "obstacle_pct", "static_pct", "valid_pct_reachable",
             "reachable_pairs_pct", "fidelity", "fidelity_weighted",
             "coverage", "rules_rescue_rate", "rules_default_pct", "rules_fallback_rescue_rate",
-            "agent_rescue_rate", "n_rules", "n_conditions", "extraction_seconds")
+            "agent_rescue_rate", "n_rules", "n_conditions", "extraction_seconds",
+            "agent_valid_pct", "agent_valid_pct_reachable")
 
 
 def _write_json(path: Path, obj) -> None:
@@ -84,6 +85,7 @@ def run_fronts(study: Path, preset: str, agents: list[str], extractors: list[str
                 seconds = time.perf_counter() - t0
                 rec = validator.score(ruleset, agent, experience, seconds)
                 row = {"agent": agent_name, "extractor": ext, "seed": seed, "max_rules": size,
+                       "vocabulary": ruleset.vocabulary,
                        **{key: rec.get(key, float("nan")) for key in ROW_KEYS},
                        "agent_rescue_rate": agent_eval["rescue_rate"]}
                 _write_json(path, row)
@@ -106,10 +108,13 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
     rows = rows.assign(rescue_share=rows["rules_rescue_rate"] / rows["agent_rescue_rate"])
     out = []
     for (agent, ext, size), g in rows.groupby(["agent", "extractor", "max_rules"]):
-        rec = {"agent": agent, "extractor": ext, "max_rules": int(size), "n_seeds": len(g)}
+        rec = {"agent": agent, "extractor": ext, "max_rules": int(size), "n_seeds": len(g),
+               # Rows written before vocabularies had names are symbolic.
+               "vocabulary": ", ".join(sorted(set(g["vocabulary"].fillna("symbolic"))))
+               if "vocabulary" in g else "symbolic"}
         for key in ("n_rules", "fidelity", "fidelity_weighted", "rules_rescue_rate",
                     "rescue_share", "agent_rescue_rate", "valid_pct", "valid_pct_reachable",
-                    "rules_default_pct"):
+                    "rules_default_pct", "agent_valid_pct", "agent_valid_pct_reachable"):
             # Rows written before a key existed read NaN.
             values = g[key].to_numpy(dtype=float) if key in g else np.full(len(g), np.nan)
             _, lo, hi = bootstrap_ci(values, seed=0)
@@ -193,15 +198,19 @@ def write_summary(rows: pd.DataFrame, out: Path, command: str) -> pd.DataFrame:
                              f"{r.valid_pct:.1f} | {r.valid_pct_reachable:.1f} |")
         lines.append("")
     lines += goals_section(summary)
-    lines.append("## Every point\n\n| agent | extractor | max_rules | rules | fidelity | "
+    lines.append("## Every point\n\n*valid % reachable*: where a survivor is reachable, the "
+                 "rules' and (after the slash) the agent's own on the same states.\n\n"
+                 "| agent | extractor | vocabulary | max_rules | rules | fidelity | "
                  "weighted fidelity | rules rescue | agent rescue | rescue share | valid % | "
-                 "default % | seeds |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+                 "valid % reachable | default % | seeds |\n"
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in summary.itertuples():
-        lines.append(f"| {r.agent} | {r.extractor} | {r.max_rules} | {r.n_rules:.1f} | "
-                     f"{r.fidelity:.3f} | {r.fidelity_weighted:.3f} | "
+        lines.append(f"| {r.agent} | {r.extractor} | {r.vocabulary} | {r.max_rules} | "
+                     f"{r.n_rules:.1f} | {r.fidelity:.3f} | {r.fidelity_weighted:.3f} | "
                      f"{r.rules_rescue_rate:.3f} | {r.agent_rescue_rate:.3f} | "
-                     f"{r.rescue_share:.3f} | {r.valid_pct:.1f} | {r.rules_default_pct:.1f} | "
-                     f"{r.n_seeds} |")
+                     f"{r.rescue_share:.3f} | {r.valid_pct:.1f} | "
+                     f"{r.valid_pct_reachable:.1f} / {r.agent_valid_pct_reachable:.1f} | "
+                     f"{r.rules_default_pct:.1f} | {r.n_seeds} |")
     atomic_write(out / "fronts.md", ["\n".join(lines) + "\n"])
     return summary
 

@@ -32,6 +32,7 @@ SHOWN = (
     ("coverage", "coverage", "{:.4f}"),
     ("valid_pct", "valid %", "{:.2f}"),
     ("valid_pct_reachable", "valid % where a survivor is reachable", "{:.2f}"),
+    ("agent_valid_pct", "the agent's own valid % on the same states", "{:.2f}"),
     ("obstacle_pct", "obstacle violations %", "{:.2f}"),
     ("static_pct", "static violations %", "{:.2f}"),
     ("n_rules", "rules", "{:.0f}"),

@@ -23,7 +23,8 @@ THESIS = {
     "rule_lines": 30_000_000,
 }
 ID_COLUMNS = ["preset", "agent", "extractor", "seed"]
-HEADLINE = ["valid_pct", "obstacle_pct", "static_pct", "fidelity", "fidelity_weighted",
+HEADLINE = ["valid_pct", "obstacle_pct", "static_pct", "agent_valid_pct", "fidelity",
+            "fidelity_weighted",
             "coverage", "rules_rescue_rate", "rules_default_pct", "rules_fallback_rescue_rate",
             "agent_rescue_rate", "agent_explore_rescue_rate", "rules_mean_return",
             "agent_mean_return",
@@ -42,6 +43,11 @@ GLOSSARY = {
                             "obstacles reaches (where none is left to reach, a return-"
                             "maximising agent camps on a charger by bumping: static by design)",
                             "%", "higher"),
+    "agent_valid_pct": ("valid_pct of the agent's own greedy actions on the same held-out "
+                        "states (one pair per distinct grid + position and action): rules "
+                        "faithful to an agent that bumps bump too", "%", "higher"),
+    "agent_valid_pct_reachable": ("agent_valid_pct where a survivor is reachable, beside "
+                                  "valid_pct_reachable", "%", "higher"),
     "reachable_pairs_pct": ("share of the validity pairs whose state has a survivor left to "
                             "reach", "%", ""),
     "static_pct": ("(rule, state) pairs whose action leaves grid and position unchanged "

@@ -78,6 +78,7 @@ class RuleChoice:
     rules_rescue_rate: float
     planned: tuple[str, ...] = ()  # planned features its rules read (dzenv.features)
     cell: str | None = None        # a cell folder holding such a rule set, when there is one
+    vocabulary: str | None = None  # the vocabulary its rules are written in, where known
 
 
 @dataclass
@@ -109,19 +110,35 @@ def _per_seed(ok: pd.DataFrame, agent: str, column: str) -> pd.Series:
     return rows.groupby("seed")[column].first() if column in rows else pd.Series(dtype=float)
 
 
-def planned_features(rules_json: Path) -> tuple[str, ...]:
-    """The planned features (``Feature.planned``) a cell's rules read; () when unknown."""
-    from dzenv.features import FEATURES
-
-    planned = {f.name for f in FEATURES if f.planned}
+def _rules_doc(rules_json: Path) -> dict | None:
     if not rules_json.is_file() or rules_json.stat().st_size > 50 * 2**20:
-        return ()
+        return None
     try:
         doc = json.loads(rules_json.read_text())
+    except ValueError:
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def planned_features(rules_json: Path) -> tuple[str, ...]:
+    """The planned features (``Feature.planned``) a cell's rules read; () when unknown."""
+    from dzenv.vocabularies import ALL_FEATURES
+
+    planned = {name for name, f in ALL_FEATURES.items() if f.planned}
+    doc = _rules_doc(rules_json)
+    try:
         used = {p["feature"] for r in doc["rules"] for p in (r.get("predicates") or [])}
-    except (ValueError, KeyError, TypeError):
+    except (KeyError, TypeError):
         return ()
     return tuple(sorted(used & planned))
+
+
+def rules_vocabulary(rules_json: Path) -> str | None:
+    """The vocabulary a cell's rules are written in (files without one: ``symbolic``)."""
+    from dzenv.vocabularies import DEFAULT_VOCABULARY
+
+    doc = _rules_doc(rules_json)
+    return None if doc is None else str(doc.get("vocabulary", DEFAULT_VOCABULARY))
 
 
 def _from_cells(comp: pd.DataFrame, summary: pd.DataFrame, agent: str, budget: int,
@@ -141,7 +158,8 @@ def _from_cells(comp: pd.DataFrame, summary: pd.DataFrame, agent: str, budget: i
                       float(best.fidelity_weighted), float(best.get("valid_pct", math.nan)),
                       float(best.get("valid_pct_reachable", math.nan)),
                       float(best.get("rules_rescue_rate", math.nan)),
-                      planned_features(out / cell / "rules.json") if cell else (), cell)
+                      planned_features(out / cell / "rules.json") if cell else (), cell,
+                      rules_vocabulary(out / cell / "rules.json") if cell else None)
 
 
 def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int) -> RuleChoice | None:
@@ -241,7 +259,8 @@ def _choice_text(c: RuleChoice | None) -> str:
         return "none"
     where = "" if c.source == "cells" else f" ({c.source})"
     plans = f"; reads planned {', '.join(c.planned)}" if c.planned else ""
-    return (f"{c.extractor}{where}: {c.n_rules:.0f} rules, weighted fidelity "
+    over = f" over {c.vocabulary}" if c.vocabulary else ""
+    return (f"{c.extractor}{where}: {c.n_rules:.0f} rules{over}, weighted fidelity "
             f"{c.fidelity_weighted:.3f}, valid {c.valid_pct:.1f}%, rules rescue "
             f"{_rate(c.rules_rescue_rate)}{plans}")
 

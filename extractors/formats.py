@@ -28,6 +28,7 @@ import numpy as np
 
 from dzenv.keys import key_space_size, pack_key, unpack_keys
 from dzenv.plumbing.files import atomic_write
+from dzenv.vocabularies import DEFAULT_VOCABULARY
 from dzenv.world import ACTION_NAMES, CELL_SYMBOLS
 from extractors.ruleset import Predicate, Rule, RuleSet
 
@@ -275,6 +276,7 @@ def to_json(ruleset: RuleSet, indent: int | None = None) -> str:
     doc = {
         "format": JSON_FORMAT, "version": JSON_VERSION,
         "n_rows": ruleset.n_rows, "n_cols": ruleset.n_cols, "max_battery": ruleset.max_battery,
+        "vocabulary": ruleset.vocabulary, "step_limit": ruleset.step_limit,
         "meta": ruleset.meta,
         "rules": [_rule_dict(r) for r in ruleset.rules],
     }
@@ -308,8 +310,11 @@ def from_json(text: str) -> RuleSet:
                 confidence=float(r.get("confidence", 0.0)),
                 stats=dict(r.get("stats") or {}),
             ))
+        # Files from before vocabularies had names read the symbolic one, without a limit.
         return RuleSet(rules, int(doc["n_rows"]), int(doc["n_cols"]), int(doc["max_battery"]),
-                       meta=dict(doc.get("meta") or {}))
+                       meta=dict(doc.get("meta") or {}),
+                       vocabulary=str(doc.get("vocabulary", DEFAULT_VOCABULARY)),
+                       step_limit=int(doc.get("step_limit", 0)))
     except RuleFormatError:
         raise
     except (KeyError, TypeError, ValueError, OverflowError) as exc:
@@ -370,8 +375,11 @@ def _examples_text(rule: Rule, n_rows: int, n_cols: int, n: int) -> str:
 def readable_header(ruleset: RuleSet) -> str:
     """The comment line that makes readable text self-describing: ``read_readable`` takes
     the grid shape and battery from it."""
-    return (f"# dzrules rules: {ruleset.n_rows}x{ruleset.n_cols} grid, battery "
-            f"{ruleset.max_battery}; the first rule that fires decides\n")
+    words = (f"# dzrules rules: {ruleset.n_rows}x{ruleset.n_cols} grid, battery "
+             f"{ruleset.max_battery}")
+    if ruleset.vocabulary != DEFAULT_VOCABULARY:  # symbolic reads no time: the old header
+        words += f", vocabulary {ruleset.vocabulary}, step limit {ruleset.step_limit}"
+    return words + "; the first rule that fires decides\n"
 
 
 def to_readable(ruleset: RuleSet, examples: int = 3, header: bool = True) -> str:
@@ -388,7 +396,8 @@ def to_readable(ruleset: RuleSet, examples: int = 3, header: bool = True) -> str
 
 
 # --- readable text: reading -----------------------------------------------------------------
-_HEADER = re.compile(r"#\s*dzrules rules:\s*(\d+)x(\d+) grid, battery (\d+)")
+_HEADER = re.compile(r"#\s*dzrules rules:\s*(\d+)x(\d+) grid, battery (\d+)"
+                     r"(?:, vocabulary ([\w-]+), step limit (\d+))?")
 _RULE = re.compile(r"IF\s+(?P<cond>.*?)\s+THEN\s+(?P<action>\w+)\s*(?:\((?P<stats>[^)]*)\))?\s*$")
 _EXACT = re.compile(r"state is one of (\d+) listed states?")
 _EXAMPLE = re.compile(r"e\.g\. \(|[.XSCA ]+$")
@@ -456,6 +465,7 @@ def parse_readable(text: str, n_rows: int | None = None, n_cols: int | None = No
     Exact-state rules take their states from ``exact_source`` (see ``_parse_rule_line``)."""
     rules: list[Rule] = []
     shape: list[int | None] = [n_rows, n_cols, max_battery]
+    words = (DEFAULT_VOCABULARY, 0)  # vocabulary and step limit, from the header
     last = 0
     for n, raw in enumerate(text.splitlines(), start=1):
         s = raw.strip()
@@ -465,7 +475,9 @@ def parse_readable(text: str, n_rows: int | None = None, n_cols: int | None = No
             m = _HEADER.match(s)
             if m:
                 shape = [v if v is not None else int(h)
-                         for v, h in zip(shape, m.groups(), strict=True)]
+                         for v, h in zip(shape, m.groups()[:3], strict=True)]
+                if m[4] is not None:
+                    words = (m[4], int(m[5]))
             continue
         rules.append(_parse_rule_line(s, n, len(rules), exact_source))
         last = n
@@ -477,8 +489,12 @@ def parse_readable(text: str, n_rows: int | None = None, n_cols: int | None = No
                               "grid shape and battery")
     if not rules[-1].is_exact and not rules[-1].predicates:
         rules[-1].stats["default"] = True
-    return RuleSet(rules, int(shape[0]), int(shape[1]), int(shape[2]),
-                   meta={"source": "readable-text"})
+    try:
+        return RuleSet(rules, int(shape[0]), int(shape[1]), int(shape[2]),
+                       meta={"source": "readable-text"}, vocabulary=words[0],
+                       step_limit=words[1])
+    except ValueError as exc:  # a feature the header's vocabulary lacks, an unknown name
+        raise RuleFormatError(str(exc)) from None
 
 
 RULE_FORMATS = ("json", "readable", "thesis")

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dzenv.features import FEATURES
 from dzenv.keys import unpack_key
 from dzenv.plumbing.files import atomic_path
+from dzenv.vocabularies import ALL_FEATURES
 from dzenv.world import ACTION_NAMES, CELL_SYMBOLS
 from extractors.formats import example_keys
 from extractors.ruleset import RuleSet
@@ -30,7 +30,7 @@ _CELLS = {"up": (-1, 0), "down": (1, 0), "left": (0, -1), "right": (0, 1), "here
 _ARROWS = {0: (0, -0.38), 1: (0, 0.38), 2: (-0.38, 0), 3: (0.38, 0)}  # (dx, dy), y downwards
 
 
-_LABELS = {f.name: f.values for f in FEATURES}
+_LABELS = {name: f.values for name, f in ALL_FEATURES.items()}
 
 
 def _condition(p) -> str:

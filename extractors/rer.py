@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from dzenv.features import FEATURES, feature_codes
+from dzenv.features import FEATURES
 from dzenv.plumbing.params import Int, OneOf, Real, declared
 from extractors.base import Experience, Extractor
 from extractors.rer_core import (
@@ -284,8 +284,8 @@ class RERExtractor(Extractor, RERThresholds):
         if self.max_rules is not None:
             body = body[:self.max_rules - 1]
         meta = {**ordered.meta, "n_learned_rules": n_learned}
-        kept = RuleSet(body, ordered.n_rows, ordered.n_cols, ordered.max_battery, meta=meta)
-        return fit_default(kept, experience.states, feature_codes(experience.symbolic),
+        kept = ordered.with_rules(body, meta)
+        return fit_default(kept, experience.states, experience.symbolic,
                            np.asarray(experience.actions, dtype=np.int64))
 
     def _rescore(self, found: RuleSet, experience: Experience, meta: dict) -> RuleSet:
@@ -313,7 +313,7 @@ class RERExtractor(Extractor, RERThresholds):
             out = [out[i] for i in pick]
             order = self.order
         meta.update(mode="online", order=order, learned_meta=found.meta)
-        return RuleSet(out, found.n_rows, found.n_cols, found.max_battery, meta=meta)
+        return found.with_rules(out, meta)
 
 
 def _learned_of(rule: Rule) -> LearnedRule:

@@ -4,8 +4,9 @@ A ``Rule`` maps a condition to an action. The condition is either
 
 - a set of exact states (the thesis's form): grid + agent position, packed with
   ``dzenv.keys.pack_key(..., n_battery=1)``, so the battery does not count; or
-- a conjunction of ``Predicate``s over the named symbolic features (``dzenv.features``), each
-  allowing a set of values (one value reads ``up = obstacle``, several ``up in {empty, charger}``).
+- a conjunction of ``Predicate``s over the named features of the rule set's vocabulary
+  (``dzenv.vocabularies``; ``symbolic`` by default), each allowing a set of values (one value
+  reads ``up = obstacle``, several ``up in {empty, charger}``).
 
 A ``RuleSet`` is an ordered decision list: when several rules fire, the first one decides.
 (K-means rules over exact states never overlap, so order only matters for predicate rules.)
@@ -22,17 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dzenv.batch import StateBatch
-from dzenv.features import (
-    FEATURE_NAMES,
-    FEATURE_SIZES,
-    FEATURES,
-    N_FEATURES,
-    decode_codes,
-    feature_codes,
-)
+from dzenv.vocabularies import DEFAULT_VOCABULARY, Vocabulary, feature, vocabulary
 
 NO_RULE = -1
-_FEATURE_INDEX = {name: i for i, name in enumerate(FEATURE_NAMES)}
 
 
 def state_keys(states: StateBatch) -> np.ndarray:
@@ -46,10 +39,7 @@ class Predicate:
     values: tuple[str, ...]
 
     def __post_init__(self):
-        if self.feature not in _FEATURE_INDEX:
-            raise ValueError(f"unknown feature {self.feature!r}; allowed: "
-                             f"{', '.join(FEATURE_NAMES)}")
-        labels = FEATURES[_FEATURE_INDEX[self.feature]].values
+        labels = feature(self.feature).values
         bad = [v for v in self.values if v not in labels]
         if bad or not self.values:
             raise ValueError(f"feature {self.feature!r} has no value {bad[0] if bad else ''!r};"
@@ -59,11 +49,14 @@ class Predicate:
 
     @property
     def codes(self) -> np.ndarray:
-        labels = FEATURES[_FEATURE_INDEX[self.feature]].values
+        labels = feature(self.feature).values
         return np.array([labels.index(v) for v in self.values], dtype=np.int64)
 
-    def mask(self, features: np.ndarray) -> np.ndarray:
-        return np.isin(features[:, _FEATURE_INDEX[self.feature]], self.codes)
+    def mask(self, features: np.ndarray, vocab: str | Vocabulary = DEFAULT_VOCABULARY
+             ) -> np.ndarray:
+        """Where it holds, over feature rows of ``vocab`` (a name or a ``Vocabulary``)."""
+        vocab = vocabulary(vocab) if isinstance(vocab, str) else vocab
+        return np.isin(features[:, vocab.index(self.feature)], self.codes)
 
 
 @dataclass
@@ -100,23 +93,54 @@ class Rule:
         """Predicates in a conjunction; for exact-state rules, the number of states."""
         return len(self.states) if self.is_exact else len(self.predicates)
 
-    def fires(self, keys: np.ndarray, features: np.ndarray) -> np.ndarray:
-        """Boolean mask over a batch, given its ``n_battery=1`` keys and symbolic features."""
+    def fires(self, keys: np.ndarray, features: np.ndarray,
+              vocab: str | Vocabulary = DEFAULT_VOCABULARY) -> np.ndarray:
+        """Boolean mask over a batch, given its ``n_battery=1`` keys and its features in
+        ``vocab``."""
         if self.is_exact:
             return np.isin(keys, self.states)
         mask = np.ones(len(features), dtype=bool)
         for p in self.predicates:
-            mask &= p.mask(features)
+            mask &= p.mask(features, vocab)
         return mask
 
 
 @dataclass
 class RuleSet:
+    """``vocabulary``: the name of the ``dzenv.vocabularies`` vocabulary its predicates read;
+    ``step_limit``: the episodes' step limit (``EnvConfig.step_limit``; 0: none), which the
+    ``time_left`` feature reads."""
+
     rules: list[Rule]
     n_rows: int
     n_cols: int
     max_battery: int
     meta: dict = field(default_factory=dict)  # extractor name, parameters, ...
+    vocabulary: str = DEFAULT_VOCABULARY
+    step_limit: int = 0
+
+    def __post_init__(self):
+        vocab = self.vocab  # an unknown name fails here
+        for i, r in enumerate(self.rules):
+            for p in r.predicates or ():
+                if p.feature not in vocab.names:
+                    raise ValueError(f"rule {i} reads {p.feature!r}, which vocabulary "
+                                     f"{vocab.name!r} does not have; its features: "
+                                     f"{', '.join(vocab.names)}")
+
+    @property
+    def vocab(self) -> Vocabulary:
+        return vocabulary(self.vocabulary)
+
+    def features(self, states: StateBatch) -> np.ndarray:
+        """The states' feature rows in this rule set's vocabulary."""
+        return self.vocab.compute(states, self.max_battery, self.step_limit)
+
+    def with_rules(self, rules: list[Rule], meta: dict | None = None) -> RuleSet:
+        """Other rules over the same world and vocabulary (``meta`` copied unless given)."""
+        return RuleSet(list(rules), self.n_rows, self.n_cols, self.max_battery,
+                       dict(self.meta) if meta is None else meta, self.vocabulary,
+                       self.step_limit)
 
     def __len__(self) -> int:
         return len(self.rules)
@@ -158,15 +182,24 @@ class RuleSet:
             # cost seconds each. The lowest rule index per key is the first rule that fires.
             found = _lookup(self._exact_index(exact), state_keys(states))
             first = np.where(found >= 0, found, first)
-        predicate = [i for i, r in enumerate(self.rules) if not r.is_exact]
-        if predicate:
+        if any(not r.is_exact for r in self.rules):
             # Predicate rules read the features alone, and millions of states share a few
             # thousand feature rows: decide once per distinct row (RER keeps thousands of rules).
-            codes, row_of = np.unique(feature_codes(states.symbolic(self.max_battery)),
-                                      return_inverse=True)
-            row_first = _first_predicate_rule(self._predicate_table(predicate),
-                                              decode_codes(codes), n_rules)
-            first = np.minimum(first, row_first[row_of.ravel()])
+            rows, _, row_of = self.vocab.unique_rows(self.features(states))
+            row_first = self.which_rule_of_rows(rows)
+            first = np.minimum(first, np.where(row_first == NO_RULE, n_rules, row_first)[row_of])
+        return np.where(first == n_rules, NO_RULE, first)
+
+    def which_rule_of_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Index of the first predicate rule that fires on each feature row (of this rule
+        set's vocabulary), ``NO_RULE`` where none: exact-state rules need a state, and are
+        skipped."""
+        n_rules = len(self.rules)
+        predicate = [i for i, r in enumerate(self.rules) if not r.is_exact]
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1, len(self.vocab.features))
+        if not predicate:
+            return np.full(len(rows), NO_RULE, dtype=np.int64)
+        first = _first_predicate_rule(self._predicate_table(predicate), rows, n_rules)
         return np.where(first == n_rules, NO_RULE, first)
 
     def _exact_index(self, exact: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -182,13 +215,16 @@ class RuleSet:
     def _predicate_table(self, predicate: list[int]) -> tuple[np.ndarray, np.ndarray]:
         # A rule policy asks once per step for a handful of states; looping over thousands of
         # rules there costs more than the episode, so every conjunction is one boolean table.
-        signature = tuple((i, id(self.rules[i].predicates)) for i in predicate)
+        signature = (self.vocabulary,) + tuple((i, id(self.rules[i].predicates))
+                                               for i in predicate)
         cached = getattr(self, "_table_cache", None)
         if cached is None or cached[0] != signature:
-            allowed = np.ones((len(predicate), N_FEATURES, int(FEATURE_SIZES.max())), bool)
+            vocab = self.vocab
+            allowed = np.ones((len(predicate), len(vocab.features), int(vocab.sizes.max())),
+                              bool)
             for k, i in enumerate(predicate):
                 for p in self.rules[i].predicates:
-                    f = _FEATURE_INDEX[p.feature]
+                    f = vocab.index(p.feature)
                     allowed[k, f, :] = False
                     allowed[k, f, p.codes] = True
             cached = (signature, (np.array(predicate, dtype=np.int64), allowed))
@@ -208,8 +244,7 @@ def with_default(ruleset: RuleSet, states: StateBatch, actions: np.ndarray,
     ``actions`` (weighted by ``weights``) among the ``states`` that no other rule covers, or
     among all of them when the rules cover every state. Support counts the uncovered states,
     confidence is the share of them (by weight) whose action the default takes."""
-    body = RuleSet(ruleset.body, ruleset.n_rows, ruleset.n_cols, ruleset.max_battery,
-                   dict(ruleset.meta))
+    body = ruleset.with_rules(ruleset.body)
     actions = np.asarray(actions, dtype=np.int64)
     if len(actions) != len(states):
         raise ValueError(f"{len(actions)} actions for {len(states)} states")
@@ -221,8 +256,7 @@ def with_default(ruleset: RuleSet, states: StateBatch, actions: np.ndarray,
     rule = Rule(action, predicates=(), support=int(free.sum()),
                 confidence=float(counts[action] / counts.sum()) if counts.sum() > 0 else 0.0,
                 stats={"default": True, "fitted_on": "uncovered" if free.any() else "all"})
-    return RuleSet(body.rules + [rule], ruleset.n_rows, ruleset.n_cols, ruleset.max_battery,
-                   body.meta)
+    return body.with_rules(body.rules + [rule], body.meta)
 
 
 def _first_predicate_rule(table, rows: np.ndarray, n_rules: int) -> np.ndarray:

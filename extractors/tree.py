@@ -1,4 +1,5 @@
-"""Decision-tree rules: CART on the agent's greedy actions over the symbolic features.
+"""Decision-tree rules: CART on the agent's greedy actions over a vocabulary's features
+(``dzenv.vocabularies``: ``symbolic`` unless ``vocabulary`` names another).
 
 Each feature is one-hot encoded (a column per value), so every split reads ``feature = value``
 or its negation and a root-to-leaf path becomes predicates ``feature in {values}``; ordinal codes
@@ -19,21 +20,19 @@ import numpy as np
 from sklearn.tree import DecisionTreeClassifier
 
 from dzenv.batch import StateBatch
-from dzenv.features import FEATURE_SIZES as _SIZES
-from dzenv.features import FEATURES, decode_codes, feature_codes
 from dzenv.plumbing.params import Int, OneOf, Real, declared
+from dzenv.vocabularies import DEFAULT_VOCABULARY, VOCABULARIES, Vocabulary, vocabulary
 from extractors.base import Experience, Extractor, importance
 from extractors.experience import rollout, training_seeds
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 from extractors.validator import VALID, classify_pairs
 
-_OFFSETS = np.concatenate([[0], np.cumsum(_SIZES)[:-1]])
-N_COLUMNS = int(_SIZES.sum())
-COLUMNS = tuple((j, v) for j, f in enumerate(FEATURES) for v in range(len(f.values)))
+SYMBOLIC = vocabulary(DEFAULT_VOCABULARY)
 VIPER_OFFSET = 10_000       # VIPER's rollout layouts sit after collect_experience's
 VIPER_EVAL_OFFSET = 90_000  # and the layouts that pick the best iteration after those
 _NO_SPLIT = 1.0             # a min_impurity_decrease above any Gini decrease: one leaf
 LABELS = ("greedy", "valid")
+WEIGHTINGS = ("count", "gap", "visits", "gap-visits")
 
 
 def valid_actions(states: StateBatch, q: np.ndarray, env_config) -> np.ndarray:
@@ -51,50 +50,65 @@ def valid_actions(states: StateBatch, q: np.ndarray, env_config) -> np.ndarray:
     return np.where(ok.any(axis=1), best, np.argmax(q, axis=1)).astype(np.int64)
 
 
-def one_hot(features: np.ndarray) -> np.ndarray:
-    out = np.zeros((len(features), N_COLUMNS), dtype=np.float32)
-    rows = np.arange(len(features))[:, None]
-    out[rows, _OFFSETS[None, :] + features] = 1.0
-    return out
+def state_weights(experience: Experience, weighting: str) -> np.ndarray:
+    """Each experience state's weight in the fit (``TreeExtractor``'s ``weighting``)."""
+    n = len(experience.states)
+    weights = np.ones(n)
+    if weighting in ("visits", "gap-visits") and experience.transitions is not None:
+        # The held-out states the rules are scored on count every visit; distinct states
+        # weighed alike overweight the rare ones (a table's unvisited states weigh 0).
+        visits = np.bincount(experience.transitions.state, minlength=n)[:n].astype(np.float64)
+        weights = visits if visits.sum() > 0 else weights
+    if weighting in ("gap", "gap-visits"):
+        gap = importance(np.asarray(experience.q_values, dtype=np.float64))
+        weights = weights * gap if (weights * gap).sum() > 0 else weights  # all ties: imitate
+    return weights
 
 
-def _aggregate(codes: np.ndarray, labels: np.ndarray, weights: np.ndarray):
+def one_hot(features: np.ndarray, vocab: Vocabulary = SYMBOLIC) -> np.ndarray:
+    return vocab.one_hot(features)
+
+
+def _aggregate(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
+               vocab: Vocabulary = SYMBOLIC):
     """Unique (feature row, label) pairs with summed weights and counts."""
-    # One int64 per pair: a 1-D unique is many times faster than a row-wise one on millions.
-    pairs, inv = np.unique(np.asarray(codes, dtype=np.int64) * 4 + labels, return_inverse=True)
-    inv = inv.ravel()
-    return (pairs // 4, pairs % 4, np.bincount(inv, weights=weights),
+    rows, row_labels, inv = vocab.unique_rows(features, np.asarray(labels, dtype=np.int64))
+    return (rows, row_labels, np.bincount(inv, weights=weights),
             np.bincount(inv).astype(np.float64))
 
 
-def fit_default(body: RuleSet, states: StateBatch, codes: np.ndarray, labels: np.ndarray,
+def fit_default(body: RuleSet, states: StateBatch, features: np.ndarray, labels: np.ndarray,
                 weights: np.ndarray | None = None) -> RuleSet:
-    """``with_default`` for predicate rules, on one state per distinct (feature row, label):
-    predicate rules read the features alone, so this is exact, and a Q-table of millions of
-    states costs what a few thousand rows cost. The default's support counts states."""
-    w = np.ones(len(codes)) if weights is None else np.asarray(weights, dtype=np.float64)
-    pairs, first, inv = np.unique(np.asarray(codes, dtype=np.int64) * 4 + labels,
-                                  return_index=True, return_inverse=True)
-    inv = inv.ravel()
-    out = with_default(body, states[first], pairs % 4, np.bincount(inv, weights=w))
+    """``with_default`` for predicate rules, on one state per distinct (feature row, label),
+    the rows in ``body``'s vocabulary: predicate rules read the features alone, so this is
+    exact, and a Q-table of millions of states costs what a few thousand rows cost. The
+    default's support counts states."""
+    w = np.ones(len(features)) if weights is None else np.asarray(weights, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.int64)
+    _, pair_labels, inv = body.vocab.unique_rows(features, labels)
+    first = np.unique(inv, return_index=True)[1]  # each pair's first state
+    out = with_default(body, states[first], pair_labels, np.bincount(inv, weights=w))
     free = out.decided_by_default(states[first])
-    out.default.support = int(np.bincount(inv, minlength=len(pairs))[free].sum())
+    out.default.support = int(np.bincount(inv, minlength=len(pair_labels))[free].sum())
     return out
 
 
-def leaf_predicates(tree: DecisionTreeClassifier) -> dict[int, tuple[Predicate, ...]]:
+def leaf_predicates(tree: DecisionTreeClassifier, vocab: Vocabulary = SYMBOLIC
+                    ) -> dict[int, tuple[Predicate, ...]]:
     """Root-to-leaf paths as predicates, by leaf node id."""
     t = tree.tree_
+    sizes = vocab.sizes
+    columns = vocab.columns()
     out: dict[int, tuple[Predicate, ...]] = {}
-    stack = [(0, tuple(frozenset(range(s)) for s in _SIZES))]
+    stack = [(0, tuple(frozenset(range(s)) for s in sizes))]
     while stack:
         node, allowed = stack.pop()
         if t.children_left[node] < 0:
             preds = tuple(Predicate(f.name, tuple(f.values[v] for v in sorted(allowed[j])))
-                          for j, f in enumerate(FEATURES) if len(allowed[j]) < _SIZES[j])
+                          for j, f in enumerate(vocab.features) if len(allowed[j]) < sizes[j])
             out[node] = preds
             continue
-        j, v = COLUMNS[t.feature[node]]
+        j, v = columns[t.feature[node]]
         # threshold 0.5 on a 0/1 column: left is "feature != value", right "feature = value".
         left = allowed[:j] + (allowed[j] - {v},) + allowed[j + 1:]
         right = allowed[:j] + (frozenset({v}),) + allowed[j + 1:]
@@ -108,23 +122,26 @@ class TreeExtractor(Extractor):
     """Parameters: ``max_rules`` (None: ``max_leaf_nodes`` decides; set, it replaces
     ``max_leaf_nodes``: rules = leaves, the default rule included), ``weighting`` ("count":
     every state weighs 1; "gap": each state weighs the agent's gap max - min of its action
-    values, as VIPER weighs, so near-ties hardly count; VIPER always uses the gap),
+    values, as VIPER weighs, so near-ties hardly count; "visits": each state weighs how often
+    the experience's rollouts stood in it, the agent's own state distribution, which the
+    held-out states follow; "gap-visits": both; VIPER always uses the gap on its rollouts),
     ``max_depth`` (None),
     ``max_leaf_nodes`` (32), ``ccp_alpha`` (0.0), ``min_weight_fraction_leaf`` (0.0),
     ``random_state`` (0); ``labels`` ("greedy": the agent's greedy action; "valid": its best
     action among those the thesis's validity counts valid, ``valid_actions``; fidelity is
     still measured against the greedy action); ``viper`` (False) with ``viper_iterations`` (5),
     ``viper_episodes`` (20 rollouts per iteration) and ``viper_eval_episodes`` (50 layouts, none
-    of the rollouts', to pick the best iteration)."""
+    of the rollouts', to pick the best iteration); ``vocabulary`` ("symbolic"; "perception",
+    "concepts" or "window", ``dzenv.vocabularies``): the features the rules may read."""
 
     name = "tree"
     constraints = {
-        "max_rules": Int(1, none_ok=True), "weighting": OneOf("count", "gap"),
+        "max_rules": Int(1, none_ok=True), "weighting": OneOf(*WEIGHTINGS),
         "max_depth": Int(1, none_ok=True), "max_leaf_nodes": Int(2, none_ok=True),
         "ccp_alpha": Real(0.0), "min_weight_fraction_leaf": Real(0.0, 0.5),
         "random_state": Int(0, none_ok=True), "viper": OneOf(True, False),
         "viper_iterations": Int(1), "viper_episodes": Int(1), "viper_eval_episodes": Int(1),
-        "labels": OneOf(*LABELS)}
+        "labels": OneOf(*LABELS), "vocabulary": OneOf(*VOCABULARIES)}
     max_rules: int | None = None
     weighting: str = "count"
     labels: str = "greedy"
@@ -137,6 +154,7 @@ class TreeExtractor(Extractor):
     viper_iterations: int = 5
     viper_episodes: int = 20
     viper_eval_episodes: int = 50
+    vocabulary: str = DEFAULT_VOCABULARY
 
     def _validate(self) -> None:
         super()._validate()
@@ -156,25 +174,27 @@ class TreeExtractor(Extractor):
             min_weight_fraction_leaf=float(self.min_weight_fraction_leaf),
             random_state=self.random_state)
 
-    def _fit_tree(self, codes, labels, weights):
-        u_codes, u_labels, w, _ = _aggregate(codes, labels, weights)
+    @property
+    def vocab(self) -> Vocabulary:
+        return vocabulary(self.vocabulary)
+
+    def _fit_tree(self, features, labels, weights):
+        rows, u_labels, w, _ = _aggregate(features, labels, weights, self.vocab)
         tree = self._tree()
-        tree.fit(one_hot(decode_codes(u_codes)), u_labels, sample_weight=w)
+        tree.fit(self.vocab.one_hot(rows), u_labels, sample_weight=w)
         return tree
 
     def fit(self, experience: Experience) -> TreeExtractor:
         if len(experience.states) == 0:
             raise ValueError("the experience holds no states to fit a tree on")
         states = experience.states
-        codes = feature_codes(experience.symbolic)
+        cfg = experience.env_config
+        codes = self.vocab.compute(states, cfg.max_battery, cfg.step_limit)
         q = np.asarray(experience.q_values, dtype=np.float64)
         labels = np.asarray(experience.actions, dtype=np.int64)
         if self.labels == "valid":
             labels = valid_actions(states, q, experience.env_config)
-        weights = np.ones(len(codes))
-        if self.weighting == "gap":
-            gap = importance(q)
-            weights = gap if gap.sum() > 0 else weights  # all ties: plain imitation
+        weights = state_weights(experience, self.weighting)
         history: list = []
         if self.viper:
             tree, states, codes, labels, weights, history = self._viper(experience)
@@ -182,13 +202,13 @@ class TreeExtractor(Extractor):
             tree = self._fit_tree(codes, labels, weights)
         self.tree_ = tree
         rules = self._rules(tree, codes, labels)
-        cfg = experience.env_config
         meta = {"extractor": self.name, "params": self.get_params(),
                 "n_leaves": int(tree.get_n_leaves()), "depth": int(tree.get_depth()),
                 "viper": history}
         # The largest leaf becomes the default rule: the other leaves are the body, and the
         # default, fitted on the states they leave (exactly that leaf's), takes its action.
-        body = RuleSet(rules[1:], cfg.n_rows, cfg.n_cols, cfg.max_battery, meta=meta)
+        body = RuleSet(rules[1:], cfg.n_rows, cfg.n_cols, cfg.max_battery, meta=meta,
+                       vocabulary=self.vocabulary, step_limit=cfg.step_limit)
         out = fit_default(body, states, codes, labels, weights)
         # A float tie between the leaf's weighted counts and the refit's could pick another
         # action; the tree's own choice is the one that keeps every decision unchanged.
@@ -200,9 +220,9 @@ class TreeExtractor(Extractor):
     def _rules(self, tree, codes, labels) -> list[Rule]:
         """One rule per leaf: support = training states reaching it, confidence = the share of
         them whose label is the leaf's action (its purity, by state counts)."""
-        u_codes, u_labels, _, counts = _aggregate(codes, labels, np.ones(len(codes)))
-        leaves = tree.apply(one_hot(decode_codes(u_codes)))
-        paths = leaf_predicates(tree)
+        rows, u_labels, _, counts = _aggregate(codes, labels, np.ones(len(codes)), self.vocab)
+        leaves = tree.apply(self.vocab.one_hot(rows))
+        paths = leaf_predicates(tree, self.vocab)
         rules = []
         for leaf, preds in paths.items():
             action = int(tree.classes_[int(np.argmax(tree.tree_.value[leaf, 0]))])
@@ -216,9 +236,12 @@ class TreeExtractor(Extractor):
         return rules
 
     # --- VIPER -------------------------------------------------------------------------------
-    def _student_policy(self, tree, max_battery):
+    def _student_policy(self, tree, cfg):
+        vocab = self.vocab
+
         def policy(states: StateBatch) -> np.ndarray:
-            return tree.predict(one_hot(states.symbolic(max_battery))).astype(np.int64)
+            rows = vocab.compute(states, cfg.max_battery, cfg.step_limit)
+            return tree.predict(vocab.one_hot(rows)).astype(np.int64)
         return policy
 
     def _viper(self, experience: Experience):
@@ -259,13 +282,14 @@ class TreeExtractor(Extractor):
                               np.argmax(q, axis=1).astype(np.int64))
             all_w.append(importance(q))
             states = StateBatch.concat(all_states)
-            codes, labels = feature_codes(states.symbolic(mb)), np.concatenate(all_labels)
+            codes = self.vocab.compute(states, mb, experience.env_config.step_limit)
+            labels = np.concatenate(all_labels)
             w = np.concatenate(all_w)
             # States where every action is worth the same teach nothing; if all are such, fall
             # back to plain imitation rather than fit on zero weight.
             w = w if w.sum() > 0 else np.ones_like(w)
             tree = self._fit_tree(codes, labels, w)
-            policy = self._student_policy(tree, mb)
+            policy = self._student_policy(tree, experience.env_config)
             played = rollout(experience.make_env, eval_seeds, policy)
             agree = policy(sel) == sel_label
             returns = played.returns

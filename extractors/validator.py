@@ -65,6 +65,9 @@ RECORD_KEYS = (
     # Simulatability: what a person reads to decide one held-out state by hand, going down
     # the list to the first rule that fires (every rule where none does).
     "rules_read_mean", "conditions_read_mean", "conditions_per_rule",
+    # The agent's own validity on the same held-out states (``agent_validity``), all pairs and
+    # where a survivor is reachable: what rules faithful to it would inherit.
+    "agent_valid_pct", "agent_valid_pct_reachable",
 )
 # The keys that need episodes played (NaN with ``score(..., policy=False)``).
 POLICY_KEYS = ("rules_mean_return", "rules_rescue_rate", "rules_success_rate",
@@ -178,16 +181,33 @@ def validity_of(ruleset: RuleSet, *, rules: str = "v1", max_battery: int = 20,
     if rules not in ("v1", "thesis"):
         raise ValueError(f"rules must be one of v1, thesis; got {rules!r}")
     cfg = env_config or EnvConfig(rules=rules, max_battery=max_battery)
-    max_battery = cfg.max_battery
     keys, actions, _ = validity_pairs(ruleset, states)
-    weights = class_weights(keys, actions, ruleset.n_rows, ruleset.n_cols, cfg, order)
+    return pair_validity(keys, actions, ruleset.n_rows, ruleset.n_cols, cfg, order, reachable)
+
+
+def agent_validity(states: StateBatch, actions: np.ndarray, env_config: EnvConfig,
+                   order: str = "obstacle-first") -> dict:
+    """The agent's own validity on ``states``: one pair per distinct (grid + position, its
+    action), as rules are checked, so the two compare on the same states. Rules faithful to an
+    agent that bumps bump too; this says how much of theirs is the agent's."""
+    pairs = np.unique(np.stack([state_keys(states), np.asarray(actions, dtype=np.int64)],
+                               axis=1), axis=0) if len(states) else np.zeros((0, 2), np.int64)
+    return pair_validity(pairs[:, 0], pairs[:, 1], env_config.n_rows, env_config.n_cols,
+                         env_config, order, True)
+
+
+def pair_validity(keys, actions, n_rows: int, n_cols: int, cfg: EnvConfig,
+                  order: str = "obstacle-first", reachable: bool = True) -> dict:
+    """``validity_of``'s record for (grid + position key, action) pairs."""
+    max_battery = cfg.max_battery
+    weights = class_weights(keys, actions, n_rows, n_cols, cfg, order)
     counts = weights.sum(axis=0) if len(weights) else np.zeros(3)
     n = len(weights)
     pct = (lambda k: 100.0 * counts[k] / n) if n else (lambda k: math.nan)
     out = {"valid_pct": float(pct(VALID)), "obstacle_pct": float(pct(OBSTACLE)),
            "static_pct": float(pct(STATIC)), "n_pairs": n}
     if reachable:
-        reach = _survivor_reachable(keys, ruleset.n_rows, ruleset.n_cols, max_battery)
+        reach = _survivor_reachable(keys, n_rows, n_cols, max_battery)
         n_reach = int(reach.sum())
         out["valid_pct_reachable"] = 100.0 * float(weights[reach, VALID].mean()) if n_reach \
             else math.nan
@@ -402,7 +422,7 @@ class RuleValidator(Declared):
         figure a rule set earned before it had to decide everywhere (random play alone rescues
         about half the survivors on the thesis layouts, so it flatters rules that rarely
         fire; reported beside the rules alone, never instead)."""
-        body = RuleSet(ruleset.body, ruleset.n_rows, ruleset.n_cols, ruleset.max_battery)
+        body = ruleset.with_rules(ruleset.body, {})
         return evaluate_policy(body.predict, self.env_config,
                                n_episodes=n_episodes or self.n_policy_episodes, seed=self.seed,
                                max_episode_steps=self.step_cap)
@@ -432,6 +452,9 @@ class RuleValidator(Declared):
         for order, suffix in (("thesis", "thesis_order"), ("obstacle-first", "obstacle_first")):
             for name in ("valid_pct", "obstacle_pct", "static_pct"):
                 rec[f"{name}_{suffix}"] = both[order][name]
+        own = agent_validity(states, agent_actions, self.env_config, self.order)
+        rec["agent_valid_pct"] = own["valid_pct"]
+        rec["agent_valid_pct_reachable"] = own["valid_pct_reachable"]
         rec.update(largest_rule(ruleset, states))
         rec.update(simulatability(ruleset, states))
         if experience is not None and len(experience.states):

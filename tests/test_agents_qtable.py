@@ -82,9 +82,11 @@ def test_a_key_on_fewer_features_merges_the_states_that_differ_elsewhere():
     # A state's row is the code of its kept features.
     states = StateBatch.from_maps(["A . S .\n. X . .\n. . . C\n. . . ."], [20])
     assert agent.state_keys(states)[0] == feature_codes(states.symbolic(20), agent.radix)[0]
-    with pytest.raises(ValueError, match="key_features must be 'auto' or a list of distinct"):
+    with pytest.raises(ValueError, match="key_features must be 'auto', 'perception', "
+                                         "'concepts' or a list of distinct"):
         QTableAgent(EnvConfig(), key_features=["up", "up"])
-    with pytest.raises(ValueError, match="key_features must be 'auto' or a list of distinct"):
+    with pytest.raises(ValueError, match="key_features must be 'auto', 'perception', "
+                                         "'concepts' or a list of distinct"):
         QTableAgent(EnvConfig(), key_features=["north"])
     # By default the key leaves out the Manhattan directions.
     assert QTableAgent(EnvConfig()).key_space == 360_000
@@ -287,3 +289,22 @@ def test_feature_radix_spans_the_kept_features_only():
     for bad, words in ((["x"], "got 'x'"), (["up", "up"], "got 'up'"), ([], "not be empty")):
         with pytest.raises(ValueError, match=words):
             feature_radix(bad)
+
+
+def test_a_key_named_by_its_vocabulary_codes_that_vocabulary_s_features():
+    from dzenv.vocabularies import vocabulary
+
+    cfg = EnvConfig()
+    agent = QTableAgent(cfg, key_features="perception")
+    vocab = vocabulary("perception")
+    assert agent.key_vocabulary == "perception" and agent.key_view == "features"
+    assert agent.key_space == int(np.prod(vocab.sizes)) == 1_440_000
+    exp = collect_experience(OracleAgent(cfg), cfg, n_episodes=3, seed=0)
+    rows = vocab.compute(exp.states, cfg.max_battery, cfg.step_limit)
+    keys = agent.state_keys(exp.states)
+    # States alike in every perceived feature share a row, whatever their paths say.
+    _, group = np.unique(rows, axis=0, return_inverse=True)
+    assert len(np.unique(keys)) == group.max() + 1
+    assert all(len(np.unique(keys[group.ravel() == g])) == 1 for g in range(group.max() + 1))
+    with pytest.raises(ValueError, match="key_features must be 'auto', 'perception'"):
+        QTableAgent(cfg, key_features="window")

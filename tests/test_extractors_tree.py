@@ -214,8 +214,9 @@ def test_gap_weighting(noisy_exp):
     assert (gap.rules_.predict(held) ==
             gap.tree_.predict(one_hot(held.symbolic(CFG.max_battery)))).all()
     assert to_json(gap.rules_) != to_json(plain.rules_)
-    with pytest.raises(ValueError, match="weighting must be one of count, gap"):
-        TreeExtractor(weighting="visits")
+    with pytest.raises(ValueError, match="weighting must be one of count, gap, visits, "
+                                         "gap-visits"):
+        TreeExtractor(weighting="visit")
 
 
 def test_valid_labels_step_off_where_the_agent_bumps():
@@ -240,3 +241,27 @@ def test_valid_labels_fit_rules_that_never_bump(noisy_exp):
     assert to_json(valid.rules_) != to_json(greedy.rules_)
     with pytest.raises(ValueError, match="labels must be one of greedy, valid"):
         TreeExtractor(labels="best")
+
+
+def test_visit_weights_count_the_rollouts_own_visits(exp):
+    from dataclasses import replace
+
+    from extractors.base import importance
+    from extractors.tree import state_weights
+
+    visits = np.bincount(exp.transitions.state, minlength=len(exp.states))
+    assert visits.sum() == len(exp.transitions.state) and visits.max() > 1
+    assert np.array_equal(state_weights(exp, "visits"), visits)
+    gap = importance(exp.q_values)
+    assert np.allclose(state_weights(exp, "gap-visits"), visits * gap)
+    assert np.array_equal(state_weights(exp, "count"), np.ones(len(exp.states)))
+    # Without recorded steps there is nothing to count: every state weighs 1.
+    assert np.array_equal(state_weights(replace(exp, transitions=None), "visits"),
+                          np.ones(len(exp.states)))
+    # Weighing by visits fits as the visited states repeated would.
+    est = TreeExtractor(weighting="visits", max_rules=6).fit(exp)
+    again = TreeExtractor(max_rules=6)._tree().fit(
+        one_hot(exp.symbolic), exp.actions, sample_weight=visits.astype(float))
+    held = _fresh_states()
+    assert (est.tree_.predict(one_hot(held.symbolic(CFG.max_battery)))
+            == again.predict(one_hot(held.symbolic(CFG.max_battery)))).all()

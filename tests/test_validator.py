@@ -26,6 +26,7 @@ from extractors.validator import (
     STATIC,
     VALID,
     RuleValidator,
+    agent_validity,
     classify_pairs,
     fidelity_coverage,
     importance,
@@ -263,6 +264,34 @@ def test_record_carries_both_orders_and_the_largest_rule():
     default = RuleValidator(cfg, n_heldout_episodes=2).score(rules, FeatureAgent(cfg),
                                                               policy=False)
     assert default["obstacle_pct"] == default["obstacle_pct_obstacle_first"]
+
+
+def test_the_agent_s_own_validity_is_checked_as_rules_are():
+    cfg = EnvConfig()
+    agent = FeatureAgent(cfg)
+    val = RuleValidator(cfg, n_heldout_episodes=5, seed=0)
+    states, actions, _ = val.heldout(agent)
+    own = agent_validity(states, actions, cfg)
+    # The same pairs as exact rules, one per action, holding the keys where the agent took it.
+    keys = states.keys(1)
+    pairs = np.unique(np.stack([keys, actions], axis=1), axis=0)
+    exact = RuleSet([Rule(a, states=pairs[pairs[:, 1] == a, 0]) for a in range(4)
+                     if (pairs[:, 1] == a).any()], 4, 4, 20)
+    as_rules = validity(exact, cfg)
+    assert own["n_pairs"] == as_rules["n_pairs"] == len(pairs)
+    for key in ("valid_pct", "obstacle_pct", "static_pct", "valid_pct_reachable"):
+        assert own[key] == pytest.approx(as_rules[key])
+    # The agent heads for the nearest survivor through obstacles: it bumps, and the record
+    # says so beside the rules' figures.
+    assert own["valid_pct"] < 100.0
+    rec = val.score(exact, agent, policy=False)
+    assert rec["agent_valid_pct"] == own["valid_pct"]
+    assert rec["agent_valid_pct_reachable"] == own["valid_pct_reachable"]
+    # Walking into the obstacle below, alone: every pair an obstacle hit.
+    one = StateBatch.from_maps(["A . .\nX S .\n. . C"], 20)
+    hit = agent_validity(one, np.array([1]), EnvConfig(size=3, n_obstacles=1, n_survivors=1,
+                                                       n_chargers=1))
+    assert (hit["valid_pct"], hit["obstacle_pct"], hit["n_pairs"]) == (0.0, 100.0, 1)
 
 
 def test_validator_rejects_bad_options():

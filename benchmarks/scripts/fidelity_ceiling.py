@@ -5,13 +5,14 @@ value, PPO's logit gap):
 - in-sample bound: each distinct feature vector takes the action with the most weight there,
   the best any function of those features can do on these very states;
 - held-out: an unbounded decision tree over the features, fitted on the agent's training
-  experience (the study's experience settings) and scored on the held-out states.
+  experience and scored on the held-out states. ``--episodes`` sets how much experience (the
+  study's own setting by default); ``--weighting`` how its states weigh (``extractors.tree``'s
+  weightings; ``gap-visits`` by default, VIPER's loss on the agent's own state distribution).
 
-Vocabularies: ``concepts``, the ten symbolic features (``survivor_path`` and ``charger_path``
-are planned: the first moves of a search around obstacles); ``perception``, the eight features
-read off the agent's surroundings (neighbour cells, Manhattan directions to the nearest
-survivor and charger, battery level). If the ceiling is below a goal, no rule set over that
-vocabulary reaches the goal.
+Vocabularies (``dzenv.vocabularies``): ``symbolic`` (``survivor_path`` and ``charger_path``
+planned), ``perception`` (nothing planned), ``concepts`` (perception and every planned
+feature), ``window`` (the 7x7 cells around the agent, battery and time left). If the ceiling is
+below a goal, no rule set over that vocabulary reaches the goal.
 
     python -m benchmarks.scripts.fidelity_ceiling results/thesis-v2 --agents qtable ppo dqn
 """
@@ -24,13 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-VOCABULARIES = ("concepts", "perception")
-
-
-def columns(vocabulary: str) -> list[int]:
-    from dzenv.features import FEATURES
-
-    return [i for i, f in enumerate(FEATURES) if vocabulary == "concepts" or not f.planned]
+DEFAULT_VOCABULARIES = ("symbolic", "perception", "concepts", "window")
 
 
 def in_sample_bound(x: np.ndarray, actions: np.ndarray, weights: np.ndarray) -> float:
@@ -50,50 +45,62 @@ def held_out_tree(x_train, y_train, w_train, x_test, y_test, w_test) -> float:
     return float((w_test * agree).sum() / w_test.sum())
 
 
-def one_hot(x: np.ndarray, cols: list[int]) -> np.ndarray:
-    from dzenv.features import FEATURES
-
-    parts = [(x[:, c][:, None] == np.arange(len(FEATURES[c].values))[None, :]) for c in cols]
-    return np.concatenate(parts, axis=1).astype(np.float32)
-
-
-def measure(study: Path, agent_name: str, seed: int) -> list[dict]:
+def measure(study: Path, agent_name: str, seed: int, vocabularies, episodes: int | None,
+            weighting: str) -> list[dict]:
     from benchmarks.play import load_context
-    from extractors.base import importance
+    from dzenv.vocabularies import vocabulary
     from extractors.experience import collect_experience
+    from extractors.tree import state_weights
 
     cell = next(study.glob(f"cells/*/{agent_name}/*/seed{seed}/config.json"))
     settings = json.loads(cell.read_text())["settings"]
     agent, cfg, validator = load_context(cell.parent, study)
     states, actions, weights = validator.heldout(agent)
-    experience = collect_experience(agent, cfg, seed=seed, **settings["experience"])
-    x_test = states.symbolic(cfg.max_battery)
-    x_train = experience.states.symbolic(cfg.max_battery)
-    w_train = importance(experience.q_values)
+    exp_settings = dict(settings["experience"])
+    if episodes is not None:
+        exp_settings["n_episodes"] = episodes
+    experience = collect_experience(agent, cfg, seed=seed, **exp_settings)
+    w_train = state_weights(experience, weighting)
     rows = []
-    for vocabulary in VOCABULARIES:
-        cols = columns(vocabulary)
+    for name in vocabularies:
+        vocab = vocabulary(name)
+        x_test = vocab.compute(states, cfg.max_battery, cfg.step_limit)
+        x_train = vocab.compute(experience.states, cfg.max_battery, cfg.step_limit)
         rows.append({
-            "agent": agent_name, "seed": seed, "vocabulary": vocabulary,
-            "features": len(cols), "heldout_states": len(states),
-            "in_sample_bound": in_sample_bound(x_test[:, cols], actions, weights),
-            "held_out_tree": held_out_tree(one_hot(x_train, cols), experience.actions,
-                                           w_train, one_hot(x_test, cols), actions, weights),
+            "agent": agent_name, "seed": seed, "vocabulary": name,
+            "features": len(vocab.features), "planned": len(vocab.planned),
+            "heldout_states": len(states), "training_states": len(experience.states),
+            "training_episodes": exp_settings.get("n_episodes"), "weighting": weighting,
+            "in_sample_bound": in_sample_bound(x_test, actions, weights),
+            "held_out_tree": held_out_tree(vocab.one_hot(x_train), experience.actions,
+                                           w_train, vocab.one_hot(x_test), actions, weights),
         })
     return rows
 
 
 def main(argv=None) -> int:
+    from dzenv.vocabularies import VOCABULARIES
+    from extractors.tree import WEIGHTINGS
+
     ap = argparse.ArgumentParser(prog="python -m benchmarks.scripts.fidelity_ceiling",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("study", type=Path)
     ap.add_argument("--agents", nargs="+", default=["qtable", "ppo", "dqn"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    ap.add_argument("--vocabularies", nargs="+", choices=sorted(VOCABULARIES),
+                    default=list(DEFAULT_VOCABULARIES))
+    ap.add_argument("--episodes", type=int, default=None,
+                    help="training episodes of experience (default: the study's setting)")
+    ap.add_argument("--weighting", choices=WEIGHTINGS, default="gap-visits",
+                    help="how the held-out tree weighs its training states")
     args = ap.parse_args(argv)
+    if args.episodes is not None and args.episodes < 1:
+        ap.error(f"--episodes must be at least 1, got {args.episodes}")
     rows = []
     for name in args.agents:
         for seed in args.seeds:
-            for row in measure(args.study, name, seed):
+            for row in measure(args.study, name, seed, args.vocabularies, args.episodes,
+                               args.weighting):
                 rows.append(row)
                 print(json.dumps(row), flush=True)
     import pandas as pd

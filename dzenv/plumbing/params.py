@@ -154,17 +154,19 @@ class Names:
 
 @dataclass(frozen=True)
 class AutoOr:
-    """``"auto"`` or what ``inner`` allows."""
+    """``"auto"`` (or another of ``words``) or what ``inner`` allows."""
 
     inner: Any
+    words: tuple[str, ...] = ("auto",)
 
     def check(self, name, value):
-        if isinstance(value, str) and value == "auto":
+        if isinstance(value, str) and value in self.words:
             return
         try:
             self.inner.check(name, value)
         except ValueError as exc:
-            raise ValueError(str(exc).replace(f"{name} must be", f"{name} must be 'auto' or",
+            said = ", ".join(repr(w) for w in self.words)
+            raise ValueError(str(exc).replace(f"{name} must be", f"{name} must be {said} or",
                                               1)) from None
 
 
