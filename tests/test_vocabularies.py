@@ -165,3 +165,27 @@ def test_every_vocabulary_is_known_to_the_tree():
     assert set(VOCABULARIES) == {"symbolic", "perception", "concepts", "window"}
     with pytest.raises(ValueError, match="vocabulary"):
         TreeExtractor(vocabulary="windows")
+
+
+def test_the_vocabulary_table_reads_every_fronts_folder(tmp_path, capsys):
+    import pandas as pd
+
+    from benchmarks.scripts.vocabulary_table import main as table_main
+
+    assert table_main([str(tmp_path)]) == 2
+    assert "holds no fronts-*/fronts.csv" in capsys.readouterr().err
+    row = {"agent": "ppo", "extractor": "tree", "max_rules": 64, "n_seeds": 5,
+           "fidelity_weighted": 0.75, "fidelity_weighted_lo": 0.72,
+           "fidelity_weighted_hi": 0.78, "rescue_share": 0.8, "valid_pct_reachable": 94.5,
+           "agent_valid_pct_reachable": 97.5}
+    for name in ("perception", "symbolic"):
+        (tmp_path / f"fronts-{name}").mkdir()
+        pd.DataFrame([{**row, "vocabulary": name}, {**row, "vocabulary": name,
+                                                    "max_rules": 32}]).to_csv(
+            tmp_path / f"fronts-{name}" / "fronts.csv", index=False)
+    assert table_main([str(tmp_path), "--sizes", "64", "--out", str(tmp_path / "v.md")]) == 0
+    out = capsys.readouterr().out
+    assert "| ppo | tree | perception (none) | 64 | 0.7500 [0.7200, 0.7800] | 0.8000 | " \
+           "94.50 / 97.50 | 5 | fronts-perception |" in out
+    assert "symbolic (survivor_path, charger_path)" in out and "| 32 |" not in out
+    assert (tmp_path / "v.md").read_text().count("| ppo |") == 2
