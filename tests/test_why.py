@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from agents.base import Agent
 from benchmarks.why import main as why_main
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
@@ -11,7 +12,22 @@ from extractors.formats import write_rules_json
 from extractors.ruleset import Predicate, Rule, RuleSet
 from extractors.tree import TreeExtractor
 from extractors.why import WhyError, decide, why_not
-from tests.test_vocabularies import BeaconAgent
+
+
+class BeaconAgent(Agent):
+    """Towards the nearest survivor's beacon (Manhattan direction); down when none is left."""
+
+    name = "beacon-why-test"
+
+    def learn(self, budget, progress=False):
+        raise NotImplementedError
+
+    def action_values(self, states):
+        s = states.symbolic(self.env_config.max_battery)[:, 5]
+        q = np.zeros((len(states), 4))
+        q[np.arange(len(states)), np.where(s >= 2, s - 2, 1)] = 1.0
+        return q
+
 
 # The nearest survivor is down (Manhattan), the battery full.
 MAP = "A . X .\n. . . .\nX S C .\n. . . ."
