@@ -7,7 +7,13 @@ import math
 
 import pandas as pd
 
-from benchmarks.scripts.libraries import comparison, curve_rescue, library_of, main
+from benchmarks.scripts.libraries import (
+    comparison,
+    curve_rescue,
+    curve_rescue_at_steps,
+    library_of,
+    main,
+)
 
 
 def test_library_of_reads_the_prefix():
@@ -58,6 +64,16 @@ def test_the_curve_at_a_time_reads_the_episodes_that_ended_just_before_it():
     assert curve_rescue(curve, 4, 100.0, at=100.0, window=0.2) == 1.0
     assert curve_rescue(curve, 4, 100.0, at=60.0, window=0.25) == 0.5  # ends at 50 s and 60 s
     assert math.isnan(curve_rescue(curve, 4, 100.0, at=5.0))  # no episode had ended
+
+
+def test_the_curve_at_a_step_count_reads_the_episodes_that_ended_just_before_it():
+    curve = pd.DataFrame({"episode": range(10), "return": 0.0, "steps": 10,
+                          "rescued": [0] * 5 + [4] * 5, "battery_out": False})
+    assert curve_rescue_at_steps(curve, 4, 50, window=0.2) == 0.0  # episodes ending at 40, 50
+    assert curve_rescue_at_steps(curve, 4, 60, window=0.25) == 0.5
+    assert curve_rescue_at_steps(curve, 4, 100) == 1.0
+    assert curve_rescue_at_steps(curve, 4, 105) == 1.0  # the last episode unfinished
+    assert math.isnan(curve_rescue_at_steps(curve, 4, 200))  # the training took far fewer
 
 
 def test_equal_time_figures_come_from_each_agent_s_curve(tmp_path):

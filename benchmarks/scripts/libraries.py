@@ -61,6 +61,20 @@ def curve_rescue(curve: pd.DataFrame, n_survivors: int, seconds: float, at: floa
     if curve.empty or seconds <= 0:
         return math.nan
     ended = curve["steps"].cumsum().to_numpy() / curve["steps"].sum() * seconds
+    return _rescue_before(curve, n_survivors, ended, at, window)
+
+
+def curve_rescue_at_steps(curve: pd.DataFrame, n_survivors: int, at: int,
+                          window: float = 0.1) -> float:
+    """``curve_rescue`` by environment steps: the episodes that ended in the last ``window`` of
+    the first ``at`` steps (NaN where the finished episodes do not reach into that window; the
+    episodes still running when a training stops are not in its curve)."""
+    if curve.empty or curve["steps"].sum() <= (1 - window) * at:
+        return math.nan
+    return _rescue_before(curve, n_survivors, curve["steps"].cumsum().to_numpy(), at, window)
+
+
+def _rescue_before(curve, n_survivors, ended, at, window) -> float:
     pick = (ended > (1 - window) * at) & (ended <= at)
     if not pick.any():
         return math.nan
@@ -140,12 +154,18 @@ def comparison(study: Path, baseline: Path | None,
     # At equal wall-clock time: each library's training curve when the fastest library of its
     # algorithm had finished (and, to compare like with like, each at its own end).
     table["equal_time_s"] = table.groupby("algorithm")["training_s"].transform("min")
+    # And at equal steps, where a library was trained on less (one too slow for the budget).
+    table["equal_steps"] = table.groupby("algorithm")["budget"].transform("min")
     presets = ok.drop_duplicates("agent").set_index("agent")["preset"].to_dict()
     for i, row in table.iterrows():
         curves = _curves(study, row["agent"], presets[row["agent"]])
         table.loc[i, "curve_rescue_at_equal_time"] = _mean_curve_rescue(curves,
                                                                         row["equal_time_s"])
         table.loc[i, "curve_rescue_at_end"] = _mean_curve_rescue(curves, row["training_s"])
+        rates = ([] if pd.isna(row["equal_steps"]) else
+                 [curve_rescue_at_steps(c, n, int(row["equal_steps"])) for c, n, _ in curves])
+        table.loc[i, "curve_rescue_at_equal_steps"] = (
+            float(pd.Series(rates, dtype=float).mean()) if rates else math.nan)
     diffs = []
     for _, row in table.iterrows():
         group = table[table["algorithm"] == row["algorithm"]]
@@ -177,14 +197,15 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
     cols = ["algorithm", "library", "seeds", "budget", "rescue", "difference_to_best",
             "exploring_rescue", "return", "normalised_return", "training_s", "steps_per_s",
             "best_rules_fidelity_weighted", "rules_rescue", "equal_time_s",
-            "curve_rescue_at_equal_time", "curve_rescue_at_end"]
+            "curve_rescue_at_equal_time", "curve_rescue_at_end", "equal_steps",
+            "curve_rescue_at_equal_steps"]
     lines.append("| " + " | ".join(cols) + " |")
     lines.append("|" + "---|" * len(cols))
     for _, row in table.iterrows():
         cells = []
         for c in cols:
             v = row[c]
-            if c == "budget":
+            if c in ("budget", "equal_steps"):
                 cells.append("" if pd.isna(v) else f"{int(v):,}")
                 continue
             cells.append(f"{v:.4f}" if isinstance(v, float) and c not in (
@@ -208,7 +229,10 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
               "seconds of each training, equal_time_s being the fastest library's mean "
               "training time for that algorithm (an episode's end time taken as proportional "
               "to the steps before it); curve_rescue_at_end: the same at the agent's own mean "
-              "training time; both read the agents' curve.csv, which published "
+              "training time; curve_rescue_at_equal_steps: the same over the first "
+              "equal_steps environment steps, the smallest budget among the algorithm's "
+              "libraries (where a library too slow for the budget was trained on less); all "
+              "three read the agents' curve.csv, which published "
               "studies keep local (.gitignore), so a fresh clone shows nan there."]
     return "\n".join(lines) + "\n"
 
