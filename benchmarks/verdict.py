@@ -167,10 +167,12 @@ def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int) -> Ru
     for name, frame in fronts.items():
         rows = frame[(frame.agent == agent) & (frame.max_rules <= budget)]
         for r in rows.dropna(subset=["fidelity_weighted"]).itertuples():
+            vocab = getattr(r, "vocabulary", "symbolic")  # fronts before vocabularies
             found.append(RuleChoice(budget, r.extractor, name, float(r.n_rules),
                                     float(r.fidelity_weighted), float(r.valid_pct),
                                     float(getattr(r, "valid_pct_reachable", math.nan)),
-                                    float(r.rules_rescue_rate)))
+                                    float(r.rules_rescue_rate),
+                                    vocabulary=vocab if isinstance(vocab, str) else None))
     if not found:
         return None
     return max(found, key=lambda c: (c.fidelity_weighted, -c.n_rules))
