@@ -141,11 +141,12 @@ class QTableAgent(Agent):
             raise ValueError("key_features chooses the feature view's key; the view here is "
                              f"{self.key_view!r} (set view='features', or leave key_features "
                              "'auto')")
-        names = (KEY_FEATURES if self.key_features == "auto" else
-                 vocabulary(self.key_features).names if self.key_features in KEY_VOCABULARIES
-                 else self.key_features)
+        # The named vocabulary keyed on, if one was named.
         self.key_vocabulary = (self.key_features if self.key_features in KEY_VOCABULARIES
-                               else None)  # the named vocabulary keyed on, if one was named
+                               else None)
+        names = (KEY_FEATURES if self.key_features == "auto" else
+                 vocabulary(self.key_vocabulary).names if self.key_vocabulary
+                 else self.key_features)
         # A key naming a concept (dzenv.concepts) codes the longer vector; one over the rules'
         # vocabulary alone keeps its codes, so tables saved before concepts existed still load.
         self.with_concepts = names is not None and any(n not in FEATURE_NAMES for n in names)

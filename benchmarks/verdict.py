@@ -122,23 +122,25 @@ def _rules_doc(rules_json: Path) -> dict | None:
 
 def planned_features(rules_json: Path) -> tuple[str, ...]:
     """The planned features (``Feature.planned``) a cell's rules read; () when unknown."""
-    from dzenv.vocabularies import ALL_FEATURES
+    return _rule_words(rules_json)[0]
 
-    planned = {name for name, f in ALL_FEATURES.items() if f.planned}
+
+def _rule_words(rules_json: Path) -> tuple[tuple[str, ...], str | None]:
+    """From one reading of a cell's rules.json: the planned features its rules read (() when
+    unknown) and the vocabulary they are written in (files without one: ``symbolic``; None
+    when unreadable)."""
+    from dzenv.vocabularies import ALL_FEATURES, DEFAULT_VOCABULARY
+
     doc = _rules_doc(rules_json)
+    if doc is None:
+        return (), None
+    vocabulary = str(doc.get("vocabulary", DEFAULT_VOCABULARY))
+    planned = {name for name, f in ALL_FEATURES.items() if f.planned}
     try:
         used = {p["feature"] for r in doc["rules"] for p in (r.get("predicates") or [])}
     except (KeyError, TypeError):
-        return ()
-    return tuple(sorted(used & planned))
-
-
-def rules_vocabulary(rules_json: Path) -> str | None:
-    """The vocabulary a cell's rules are written in (files without one: ``symbolic``)."""
-    from dzenv.vocabularies import DEFAULT_VOCABULARY
-
-    doc = _rules_doc(rules_json)
-    return None if doc is None else str(doc.get("vocabulary", DEFAULT_VOCABULARY))
+        return (), vocabulary
+    return tuple(sorted(used & planned)), vocabulary
 
 
 def _from_cells(comp: pd.DataFrame, summary: pd.DataFrame, agent: str, budget: int,
@@ -154,12 +156,12 @@ def _from_cells(comp: pd.DataFrame, summary: pd.DataFrame, agent: str, budget: i
                     & (summary.status == "ok")].sort_values("seed")
     cell = (cell_relpath(cells.iloc[0].preset, agent, best.extractor, int(cells.iloc[0].seed))
             if len(cells) else None)
+    planned, vocabulary = _rule_words(out / cell / "rules.json") if cell else ((), None)
     return RuleChoice(budget, best.extractor, "cells", float(best.n_rules),
                       float(best.fidelity_weighted), float(best.get("valid_pct", math.nan)),
                       float(best.get("valid_pct_reachable", math.nan)),
                       float(best.get("rules_rescue_rate", math.nan)),
-                      planned_features(out / cell / "rules.json") if cell else (), cell,
-                      rules_vocabulary(out / cell / "rules.json") if cell else None)
+                      planned, cell, vocabulary)
 
 
 def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int) -> RuleChoice | None:

@@ -189,7 +189,7 @@ class TreeExtractor(Extractor):
             raise ValueError("the experience holds no states to fit a tree on")
         states = experience.states
         cfg = experience.env_config
-        codes = self.vocab.compute(states, cfg.max_battery, cfg.step_limit)
+        features = self.vocab.compute(states, cfg.max_battery, cfg.step_limit)
         q = np.asarray(experience.q_values, dtype=np.float64)
         labels = np.asarray(experience.actions, dtype=np.int64)
         if self.labels == "valid":
@@ -197,11 +197,11 @@ class TreeExtractor(Extractor):
         weights = state_weights(experience, self.weighting)
         history: list = []
         if self.viper:
-            tree, states, codes, labels, weights, history = self._viper(experience)
+            tree, states, features, labels, weights, history = self._viper(experience)
         else:
-            tree = self._fit_tree(codes, labels, weights)
+            tree = self._fit_tree(features, labels, weights)
         self.tree_ = tree
-        rules = self._rules(tree, codes, labels)
+        rules = self._rules(tree, features, labels)
         meta = {"extractor": self.name, "params": self.get_params(),
                 "n_leaves": int(tree.get_n_leaves()), "depth": int(tree.get_depth()),
                 "viper": history}
@@ -209,7 +209,7 @@ class TreeExtractor(Extractor):
         # default, fitted on the states they leave (exactly that leaf's), takes its action.
         body = RuleSet(rules[1:], cfg.n_rows, cfg.n_cols, cfg.max_battery, meta=meta,
                        vocabulary=self.vocabulary, step_limit=cfg.step_limit)
-        out = fit_default(body, states, codes, labels, weights)
+        out = fit_default(body, states, features, labels, weights)
         # A float tie between the leaf's weighted counts and the refit's could pick another
         # action; the tree's own choice is the one that keeps every decision unchanged.
         out.default.action = rules[0].action
@@ -217,10 +217,10 @@ class TreeExtractor(Extractor):
         self.rules_ = out
         return self
 
-    def _rules(self, tree, codes, labels) -> list[Rule]:
+    def _rules(self, tree, features, labels) -> list[Rule]:
         """One rule per leaf: support = training states reaching it, confidence = the share of
         them whose label is the leaf's action (its purity, by state counts)."""
-        rows, u_labels, _, counts = _aggregate(codes, labels, np.ones(len(codes)), self.vocab)
+        rows, u_labels, _, counts = _aggregate(features, labels, np.ones(len(features)), self.vocab)
         leaves = tree.apply(self.vocab.one_hot(rows))
         paths = leaf_predicates(tree, self.vocab)
         rules = []
@@ -282,13 +282,13 @@ class TreeExtractor(Extractor):
                               np.argmax(q, axis=1).astype(np.int64))
             all_w.append(importance(q))
             states = StateBatch.concat(all_states)
-            codes = self.vocab.compute(states, mb, experience.env_config.step_limit)
+            features = self.vocab.compute(states, mb, experience.env_config.step_limit)
             labels = np.concatenate(all_labels)
             w = np.concatenate(all_w)
             # States where every action is worth the same teach nothing; if all are such, fall
             # back to plain imitation rather than fit on zero weight.
             w = w if w.sum() > 0 else np.ones_like(w)
-            tree = self._fit_tree(codes, labels, w)
+            tree = self._fit_tree(features, labels, w)
             policy = self._student_policy(tree, experience.env_config)
             played = rollout(experience.make_env, eval_seeds, policy)
             agree = policy(sel) == sel_label
@@ -301,8 +301,8 @@ class TreeExtractor(Extractor):
                 "fidelity": float(agree.mean()),
                 "weighted_fidelity": float((agree * sel_w).sum() / sel_w.sum())
                 if sel_w.sum() > 0 else float(agree.mean()),
-                "n_states": int(len(codes)), "n_leaves": int(tree.get_n_leaves())})
-            fits.append((tree, states, codes, labels, w))
+                "n_states": int(len(features)), "n_leaves": int(tree.get_n_leaves())})
+            fits.append((tree, states, features, labels, w))
         top = max(history, key=lambda h: h["mean_return"])
         tied = [h for h in history if h["mean_return"] >= top["mean_return"] - top["se_return"]]
         pick = max(tied, key=lambda h: (h["weighted_fidelity"], h["mean_return"],

@@ -64,10 +64,10 @@ def why_not(ruleset: RuleSet, states: StateBatch, i: int = 0, action: int | None
     if max_changes < 1:
         raise WhyError(f"max_changes must be at least 1, got {max_changes}")
     row = ruleset.features(states[i])[0]
-    now = decide(ruleset, states, i).action
+    rule_actions = np.array([r.action for r in ruleset.rules] + [NO_RULE], dtype=np.int64)
+    now = rule_actions[ruleset.which_rule_of_rows(row)[0]]  # predicate rules: the row decides
     wanted = [action] if action is not None else [a for a in range(4) if a != now]
     found: dict[int, WhyNot] = {}
-    rule_actions = np.array([r.action for r in ruleset.rules] + [NO_RULE], dtype=np.int64)
     for k in range(1, max_changes + 1):
         todo = [a for a in wanted if a not in found]
         if not todo:

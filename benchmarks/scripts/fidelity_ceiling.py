@@ -28,10 +28,10 @@ import numpy as np
 DEFAULT_VOCABULARIES = ("symbolic", "perception", "concepts", "window")
 
 
-def in_sample_bound(x: np.ndarray, actions: np.ndarray, weights: np.ndarray) -> float:
-    """Weighted majority action per distinct row of ``x``, as a weighted fidelity."""
-    _, group = np.unique(x, axis=0, return_inverse=True)
-    group = group.ravel()
+def in_sample_bound(vocab, x: np.ndarray, actions: np.ndarray, weights: np.ndarray) -> float:
+    """Weighted majority action per distinct row of ``x`` (feature rows of ``vocab``), as a
+    weighted fidelity."""
+    _, _, group = vocab.unique_rows(x)
     table = np.zeros((group.max() + 1, 4))
     np.add.at(table, (group, actions), weights)
     return float(table.max(axis=1).sum() / weights.sum())
@@ -71,7 +71,7 @@ def measure(study: Path, agent_name: str, seed: int, vocabularies, episodes: int
             "features": len(vocab.features), "planned": len(vocab.planned),
             "heldout_states": len(states), "training_states": len(experience.states),
             "training_episodes": exp_settings.get("n_episodes"), "weighting": weighting,
-            "in_sample_bound": in_sample_bound(x_test, actions, weights),
+            "in_sample_bound": in_sample_bound(vocab, x_test, actions, weights),
             "held_out_tree": held_out_tree(vocab.one_hot(x_train), experience.actions,
                                            w_train, vocab.one_hot(x_test), actions, weights),
         })

@@ -98,9 +98,13 @@ def _curves(study: Path, agent: str, preset: str) -> list[tuple[pd.DataFrame, in
     return out
 
 
-def _mean_curve_rescue(curves: list, at: float) -> float:
-    """The mean over seeds of ``curve_rescue`` at ``at`` seconds; NaN without curves."""
-    rates = [curve_rescue(c, n, sec, at) for c, n, sec in curves]
+def _mean_curve_rescue(curves: list, at: float, by: str = "seconds") -> float:
+    """The mean over seeds of ``curve_rescue`` at ``at`` seconds (``by="steps"``:
+    ``curve_rescue_at_steps`` at ``at`` steps); NaN without curves or without ``at``."""
+    if pd.isna(at):
+        return math.nan
+    rates = [curve_rescue(c, n, sec, at) if by == "seconds" else
+             curve_rescue_at_steps(c, n, int(at)) for c, n, sec in curves]
     return float(pd.Series(rates, dtype=float).mean()) if rates else math.nan
 
 
@@ -162,10 +166,8 @@ def comparison(study: Path, baseline: Path | None,
         table.loc[i, "curve_rescue_at_equal_time"] = _mean_curve_rescue(curves,
                                                                         row["equal_time_s"])
         table.loc[i, "curve_rescue_at_end"] = _mean_curve_rescue(curves, row["training_s"])
-        rates = ([] if pd.isna(row["equal_steps"]) else
-                 [curve_rescue_at_steps(c, n, int(row["equal_steps"])) for c, n, _ in curves])
-        table.loc[i, "curve_rescue_at_equal_steps"] = (
-            float(pd.Series(rates, dtype=float).mean()) if rates else math.nan)
+        table.loc[i, "curve_rescue_at_equal_steps"] = _mean_curve_rescue(
+            curves, row["equal_steps"], by="steps")
     diffs = []
     for _, row in table.iterrows():
         group = table[table["algorithm"] == row["algorithm"]]
