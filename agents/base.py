@@ -25,7 +25,7 @@ import pandas as pd
 from dzenv.batch import StateBatch
 from dzenv.config import EnvConfig
 from dzenv.plumbing.files import atomic_path
-from dzenv.plumbing.params import Declared, check_int, declared
+from dzenv.plumbing.params import Declared, Real, check_int, declared
 from dzenv.plumbing.plugins import UnknownPluginError, load_plugin, plugin_names
 
 CURVE_COLUMNS = ("episode", "return", "rescued", "steps", "battery_out")
@@ -164,6 +164,31 @@ class Agent(Declared, ABC):
     def load_state(self, folder: Path) -> None:  # noqa: B027 (optional hook, no-op default)
         """Read what ``save_state`` wrote into this freshly built agent (same parameters and
         config), raising ``AgentFileError`` on anything missing or odd."""
+
+
+# A deep agent may train on a rescue reward of its own (``rescue_reward``; None: the world's)
+# while the study scores it on the world's. On the battery-bound 8x8 PPO learns to rescue under
+# a rescue worth more than any episode's costs (``dzenv.worlds.rescue_first``) and not under
+# the world's +50, which the tabular learner needs (docs/results.md).
+TRAINING_REWARD_CONSTRAINTS = {"rescue_reward": Real(-1e6, 1e6, none_ok=True)}
+
+
+def training_config(env_config: EnvConfig, rescue_reward: float | None) -> EnvConfig:
+    """The world an agent trains in: ``env_config`` with ``rescue_reward`` where it names one."""
+    if rescue_reward is None:
+        return env_config
+    return env_config.replace(reward_rescue=float(rescue_reward))
+
+
+def world_returns(curve: pd.DataFrame, env_config: EnvConfig,
+                  rescue_reward: float | None) -> pd.DataFrame:
+    """A learning curve played under ``training_config`` with its returns restated in the
+    world's reward: only the rescue reward differs, so an episode's return moves by its rescues
+    times the difference, exactly."""
+    if rescue_reward is not None:
+        curve["return"] = curve["return"] - curve["rescued"] * (
+            float(rescue_reward) - env_config.reward_rescue)
+    return curve
 
 
 def sample_from_logits(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:

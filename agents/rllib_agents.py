@@ -34,10 +34,13 @@ import pandas as pd
 
 from agents.base import (
     CURVE_COLUMNS,
+    TRAINING_REWARD_CONSTRAINTS,
     Agent,
     AgentFileError,
     read_weights,
     sample_from_logits,
+    training_config,
+    world_returns,
 )
 from dzenv.batch import StateBatch
 from dzenv.plumbing.files import atomic_path
@@ -94,9 +97,11 @@ class RLlibAgent(Agent):
     constraints = {"net_arch": IntList(1), "reward_scale": Real(0.0, open_low=True),
                    "n_envs": Int(1, 4096), "activation": OneOf("tanh", "relu"),
                    "learning_rate": Real(0.0, open_low=True), "gamma": Real(0.0, 1.0),
-                   "max_grad_norm": Real(0.0), **EGOCENTRIC_CONSTRAINTS}
+                   "max_grad_norm": Real(0.0), **EGOCENTRIC_CONSTRAINTS,
+                   **TRAINING_REWARD_CONSTRAINTS}
     net_arch: tuple[int, ...] = (128, 128)
     reward_scale: float = 0.1
+    rescue_reward: float | None = None  # agents.base.training_config
     n_envs: int = 8
     activation: str = "tanh"
     gamma: float = 0.99
@@ -128,7 +133,8 @@ class RLlibAgent(Agent):
         config = self._algorithm_config()
         config = (config
                   .environment(env=ENV_NAME, env_config={
-                      "env": self.env_config.kwargs(), "view": view,
+                      "env": training_config(self.env_config, self.rescue_reward).kwargs(),
+                      "view": view,
                       "reward_scale": self.reward_scale})
                   .env_runners(num_env_runners=0, num_envs_per_env_runner=self.n_envs,
                                gym_env_vectorize_mode="vector_entry_point")
@@ -205,7 +211,8 @@ class RLlibAgent(Agent):
                 bar.close()
             algo.stop()
         self.trained_steps_ = getattr(self, "trained_steps_", 0) + steps
-        return pd.DataFrame(rows, columns=list(CURVE_COLUMNS))
+        return world_returns(pd.DataFrame(rows, columns=list(CURVE_COLUMNS)), self.env_config,
+                             self.rescue_reward)
 
     def observations(self, states: StateBatch) -> np.ndarray:
         cfg = self.env_config

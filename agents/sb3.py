@@ -37,10 +37,13 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 
 from agents.base import (
     CURVE_COLUMNS,
+    TRAINING_REWARD_CONSTRAINTS,
     Agent,
     AgentFileError,
     read_weights,
     sample_from_logits,
+    training_config,
+    world_returns,
 )
 from dzenv.batch import StateBatch
 from dzenv.env import DisasterZoneEnv
@@ -134,15 +137,18 @@ class BudgetBar(BaseCallback):
 class SB3Agent(Agent):
     """Shared wrapper: a subclass names its SB3 class (``_algorithm``) and declares the
     algorithm's keyword arguments as fields beside ours: ``net_arch`` (hidden layers),
-    ``reward_scale``, ``view``, ``n_envs`` and the egocentric view's ``radius``,
-    ``time_scalar``, ``time_levels``. Every parameter SB3Agent itself does not declare goes
-    to the algorithm."""
+    ``reward_scale``, ``rescue_reward`` (a rescue reward to train on instead of the world's;
+    the curve's returns are restated in the world's), ``view``, ``n_envs`` and the egocentric
+    view's ``radius``, ``time_scalar``, ``time_levels``. Every parameter SB3Agent itself does
+    not declare goes to the algorithm."""
 
     budget_unit = "steps"
     constraints = {"net_arch": IntList(1), "reward_scale": Real(0.0, open_low=True),
-                   "view": OneOf(*VIEWS), "n_envs": Int(1, 4096), **EGOCENTRIC_CONSTRAINTS}
+                   "view": OneOf(*VIEWS), "n_envs": Int(1, 4096), **EGOCENTRIC_CONSTRAINTS,
+                   **TRAINING_REWARD_CONSTRAINTS}
     net_arch: tuple[int, ...] = (128, 128)
     reward_scale: float = 0.1
+    rescue_reward: float | None = None
     view: str = "egocentric"
     n_envs: int = 8
     radius: int = 3
@@ -166,7 +172,7 @@ class SB3Agent(Agent):
         return {k: v for k, v in self.get_params().items() if k not in ours}
 
     def _make_venv(self):
-        cfg = self.env_config
+        cfg = training_config(self.env_config, self.rescue_reward)
         if self.view == "egocentric":
             from agents.sb3_vec import DisasterZoneVecEnv
 
@@ -222,7 +228,9 @@ class SB3Agent(Agent):
         finally:  # an interrupted training leaves no bar behind
             if bar is not None:
                 bar.close()
-        curve = pd.DataFrame(self._train_env.rows[done_before:], columns=list(CURVE_COLUMNS))
+        curve = world_returns(pd.DataFrame(self._train_env.rows[done_before:],
+                                           columns=list(CURVE_COLUMNS)),
+                              self.env_config, self.rescue_reward)
         curve["episode"] = np.arange(done_before, done_before + len(curve))
         return curve
 

@@ -31,10 +31,13 @@ from torch import nn
 
 from agents.base import (
     CURVE_COLUMNS,
+    TRAINING_REWARD_CONSTRAINTS,
     Agent,
     AgentFileError,
     read_weights,
     sample_from_logits,
+    training_config,
+    world_returns,
 )
 from agents.episode_rows import EpisodeRows
 from dzenv.batch import StateBatch
@@ -86,9 +89,10 @@ class TorchRLAgent(Agent):
                    "n_envs": Int(1, 4096), "activation": OneOf(*ACTIVATIONS),
                    "learning_rate": Real(0.0, open_low=True), "gamma": Real(0.0, 1.0),
                    "adam_eps": Real(0.0, open_low=True), "max_grad_norm": Real(0.0),
-                   **EGOCENTRIC_CONSTRAINTS}
+                   **EGOCENTRIC_CONSTRAINTS, **TRAINING_REWARD_CONSTRAINTS}
     net_arch: tuple[int, ...] = (128, 128)
     reward_scale: float = 0.1
+    rescue_reward: float | None = None  # agents.base.training_config
     n_envs: int = 8
     activation: str = "tanh"  # TorchRL's MLP default
     learning_rate: float = 3e-4
@@ -132,8 +136,9 @@ class TorchRLAgent(Agent):
 
         _quiet_torchrl()
         venv = EpisodeRows(DisasterZoneVectorEnv(
-            self.env_config, self.n_envs, radius=self.radius, time_scalar=self.time_scalar,
-            time_levels=self.time_levels, autoreset_mode="same-step"), self.reward_scale)
+            training_config(self.env_config, self.rescue_reward), self.n_envs,
+            radius=self.radius, time_scalar=self.time_scalar, time_levels=self.time_levels,
+            autoreset_mode="same-step"), self.reward_scale)
         # GymWrapper plays a probe to learn the info keys and check the specs (reset, a random
         # step, reset, then up to 3 random steps): the worlds are seeded first, so that it plays
         # known layouts and draws a fixed number of actions, and an episode it happens to finish
@@ -164,7 +169,8 @@ class TorchRLAgent(Agent):
                 bar.close()
             env.close()
         self.trained_steps_ = getattr(self, "trained_steps_", 0) + budget
-        return pd.DataFrame(venv.rows, columns=list(CURVE_COLUMNS))
+        return world_returns(pd.DataFrame(venv.rows, columns=list(CURVE_COLUMNS)),
+                             self.env_config, self.rescue_reward)
 
     def _train(self, nets, env, budget: int, bar) -> None:
         raise NotImplementedError

@@ -21,7 +21,10 @@ from benchmarks.folder import (
     folder_problem,
     is_finished,
 )
+from dzenv.config import EnvConfig
 from dzenv.plumbing.files import read_json
+
+_ENV_DEFAULTS = EnvConfig().kwargs()
 
 
 @dataclass(frozen=True)
@@ -118,6 +121,19 @@ def plan_units(config: StudyConfig, seeds: list[int], out: Path, meta: dict,
     return units, cells
 
 
+def _differ(old: dict, new: dict) -> list[str]:
+    """The settings that differ between a record and this run. A record written before an
+    environment setting existed lacks it: it reads as the setting's default (a new setting's
+    default is what the world did before it), so older folders still take new cells."""
+    def filled(settings):
+        env = settings.get("env")
+        return {**settings, "env": {**_ENV_DEFAULTS, **env}} if isinstance(env, dict) \
+            else settings
+
+    old, new = flatten(filled(old)), flatten(filled(new))
+    return sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
+
+
 def _check_match(path: Path, key: str, expected: str, settings: dict) -> None:
     if not path.is_file():
         return
@@ -126,10 +142,10 @@ def _check_match(path: Path, key: str, expected: str, settings: dict) -> None:
         return  # an unreadable record is redone, not trusted
     if found.get(key) == expected:
         return
-    old, new = flatten(found.get("settings", {})), flatten(settings)
-    differ = sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
-    raise HarnessError(f"{path.parent} was made with other settings (differ: "
-                       f"{', '.join(differ[:5]) or 'unknown'}); use another --out or delete it")
+    differ = _differ(found.get("settings", {}), settings)
+    if differ:
+        raise HarnessError(f"{path.parent} was made with other settings (differ: "
+                           f"{', '.join(differ[:5])}); use another --out or delete it")
 
 
 # --- one folder, one study -------------------------------------------------------------------
@@ -166,9 +182,9 @@ def claim_study(out: Path, config: StudyConfig, command: list[str], log=None) ->
                            f"{found.get('settings', {}).get('preset')!r}, not "
                            f"{config.preset!r}; one folder holds one study: use another --out")
     elif found.get("study_hash") != mine["study_hash"]:
-        old, new = flatten(found.get("settings", {})), flatten(mine["settings"])
-        differ = sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
-        raise HarnessError(f"{out} holds another study (differ: {', '.join(differ[:5])}); "
-                           "one folder holds one study: use another --out")
+        differ = _differ(found.get("settings", {}), mine["settings"])
+        if differ:
+            raise HarnessError(f"{out} holds another study (differ: {', '.join(differ[:5])}); "
+                               "one folder holds one study: use another --out")
     found["runs"] = [*found.get("runs", []), command][-50:]
     return found

@@ -73,3 +73,11 @@ def test_agent_all_skips_an_agent_that_is_not_installed_and_says_so(capsys):
     assert _installed_agents(["random", "rllib-ppo"], skipped) == ["random"]
     assert "rllib-ppo" in skipped[0] and ".[rllib]" in skipped[0]
     assert "warning: skipping agent 'rllib-ppo'" in capsys.readouterr().err
+
+
+@needs_rllib
+def test_a_rescue_reward_of_its_own_is_the_reward_its_env_runners_play():
+    agent = make_agent("rllib-ppo", CHECK_WORLD, rescue_reward=40.0, **SMALL["rllib-ppo"])
+    assert agent._config().env_config["env"]["reward_rescue"] == 40.0
+    assert make_agent("rllib-dqn", CHECK_WORLD)._config().env_config["env"][
+        "reward_rescue"] == CHECK_WORLD.reward_rescue

@@ -1,6 +1,7 @@
 """Stable-Baselines3 agents: a smoke run trains and acts; seeding is deterministic."""
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from agents import load_agent, make_agent
@@ -172,3 +173,50 @@ def test_deep_agents_see_the_countdowns_where_survivors_have_deadlines(view):
     assert differ.size and set(np.round(obs[:, differ].ravel() * 12).astype(int)) <= \
         set(range(0, 13))
     assert np.isfinite(agent.action_values(batch)).all()
+
+
+def test_a_rescue_reward_of_its_own_trains_on_it_while_the_curve_reads_the_world_s():
+    # Before learning_starts the actions are seeded random draws, so both runs play the same
+    # episodes: the replay buffer holds each run's own training rewards, and the curves (in
+    # the world's reward) are the same.
+    a, b = (make_agent("dqn", CFG, seed=2, learning_starts=10_000, reward_scale=1.0,
+                       rescue_reward=r) for r in (100.0, None))
+    assert a.rescue_reward == 100.0 and a.get_params()["rescue_reward"] == 100.0
+    assert a.model.get_env().venv.config.reward_rescue == 100.0
+    assert b.model.get_env().venv.config.reward_rescue == CFG.reward_rescue
+    ca, cb = a.learn(400), b.learn(400)
+    assert ca.equals(cb) and cb["rescued"].sum() > 0
+    rows = a.model.replay_buffer.pos
+    gained = a.model.replay_buffer.rewards[:rows] - b.model.replay_buffer.rewards[:rows]
+    assert set(np.round(np.unique(gained), 4)) == {0.0, 100.0 - CFG.reward_rescue}
+    with pytest.raises(ValueError, match="rescue_reward must be a number in"):
+        make_agent("ppo", CFG, rescue_reward="lots")
+
+
+def test_world_returns_restate_an_episode_exactly():
+    from agents.base import training_config, world_returns
+
+    trained = training_config(CFG, 75.0)
+    assert trained.reward_rescue == 75.0 and training_config(CFG, None) is CFG
+    rng = np.random.default_rng(0)
+    rescues = 0
+    for seed in range(20):
+        actions = rng.integers(0, 4, 30)
+        out = []
+        for cfg in (CFG, trained):
+            env = DisasterZoneEnv(**cfg.kwargs())
+            env.reset(seed=seed)
+            total, rescued = 0.0, 0
+            for a in actions:
+                _, r, term, trunc, info = env.step(int(a))
+                total += r
+                rescued += int(info["rescued"])
+                if term or trunc:
+                    break
+            out.append((total, rescued))
+        (world_r, n), (train_r, n2) = out
+        assert n == n2
+        rescues += n
+        curve = pd.DataFrame({"return": [train_r], "rescued": [n]})
+        assert world_returns(curve, CFG, 75.0)["return"].iloc[0] == pytest.approx(world_r)
+    assert rescues > 5  # random play rescues on this small world

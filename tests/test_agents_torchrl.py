@@ -69,6 +69,17 @@ def test_bad_parameters_are_refused_before_any_work():
         make_agent("torchrl-dqn", CHECK_WORLD, activation="gelu")
 
 
+def test_a_rescue_reward_of_its_own_is_the_reward_it_trains_on():
+    agent = make_agent("torchrl-ppo", CHECK_WORLD, rescue_reward=40.0, **SMALL["torchrl-ppo"])
+    venv, env = agent._make_env()
+    try:
+        assert venv.env.config.reward_rescue == 40.0 != CHECK_WORLD.reward_rescue
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="rescue_reward must be a number in"):
+        make_agent("torchrl-dqn", CHECK_WORLD, rescue_reward=float("nan"))
+
+
 def test_the_matched_preset_sets_what_SB3_MATCHED_says():
     agents = get_preset("thesis-matched")["agents"]
     for name, settings in {**SB3_MATCHED, **RLLIB_MATCHED}.items():

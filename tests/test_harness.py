@@ -232,3 +232,49 @@ def test_a_preset_with_a_base_overlays_it_and_bad_bases_are_one_line(tmp_path):
     path.write_text('[a]\nbase = "b"\n[b]\nbase = "a"\n')
     with pytest.raises(HarnessError, match="cycle"):
         load_presets(path)
+
+
+def test_a_folder_refuses_other_settings_but_reads_a_missing_new_setting_as_its_default(
+        tmp_path, capsys):
+    import json
+
+    from benchmarks.config import digest
+    from benchmarks.folder import write_manifest
+    from benchmarks.run import main
+
+    def rewrite(path, record):  # as a run of the time wrote it: hash, manifest and all
+        key = next(k for k in ("study_hash", "agent_hash", "config_hash") if k in record)
+        record[key] = digest(record["settings"])
+        path.write_text(json.dumps(record))
+        if path.name != "study.json":
+            write_manifest(path.parent)
+
+    out = tmp_path / "study"
+    base = ["--preset", "battery8-tiny", "--extractor", "tree", "--seeds", "0", "--quiet", "--out",
+            str(out)]
+    assert main([*base, "--agent", "random"]) == 0
+    assert main([*base, "--agent", "random", "--set", "env.max_battery=9"]) == 2
+    assert "holds another study (differ: env.max_battery)" in capsys.readouterr().err
+    # Records written before the deadlines existed lack them (a world's preset records every
+    # setting); they read as 0, no deadlines, so the folder still takes new cells and keeps
+    # its finished ones.
+    records = [out / "study.json", out / "agents/battery8-tiny/random/seed0/training.json",
+               out / "cells/battery8-tiny/random/tree/seed0/config.json"]
+    for path in records:
+        record = json.loads(path.read_text())
+        for key in ("deadline_min", "deadline_max"):
+            del record["settings"]["env"][key]
+        rewrite(path, record)
+    metrics = (out / "cells/battery8-tiny/random/tree/seed0/metrics.json").read_text()
+    capsys.readouterr()
+    assert main([*base, "--agent", "random", "nearest"]) == 0
+    assert (out / "cells/battery8-tiny/random/tree/seed0/metrics.json").read_text() == metrics
+    assert (out / "cells/battery8-tiny/nearest/tree/seed0/metrics.json").is_file()
+    for path in records[1:]:  # a changed setting is still refused in a cell's own record
+        record = json.loads(path.read_text())
+        record["settings"]["env"]["max_steps"] = 7
+        rewrite(path, record)
+        assert main([*base, "--agent", "random"]) == 2
+        assert "made with other settings (differ: env.max_steps)" in capsys.readouterr().err
+        del record["settings"]["env"]["max_steps"]
+        rewrite(path, record)

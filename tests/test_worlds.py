@@ -110,7 +110,51 @@ def test_a_concept_policy_script_scores_a_concept_and_refuses_a_bad_one(capsys):
 
     assert main(["--world", "thesis", "--concept", "survivor_path", "--episodes", "20"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("thesis: follow survivor_path, else charge: rescue 0.")
+    assert out.startswith("thesis (rescue reward 4): follow survivor_path, else charge: rescue 0.")
+    assert main(["--world", "thesis", "--concept", "none", "--episodes", "5", "--planner",
+                 "--reward-rescue", "20"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("thesis (rescue reward 20): charge only: rescue 0.")
+    assert out[1].startswith("thesis (rescue reward 20): planner: rescue 0.")
     assert main(["--concept", "bump"]) == 2
     assert "--concept among survivor_path, charger_path, affordable_path" in \
         capsys.readouterr().err
+    assert main(["--variant", "deadlines", "--planner"]) == 2
+    assert "the planner does not model deadlines" in capsys.readouterr().err
+    assert main(["--reward-rescue", "inf"]) == 2
+    assert "--reward-rescue: reward_rescue must be a number" in capsys.readouterr().err
+
+
+def test_the_city_reward_puts_one_more_rescue_above_every_cost_an_episode_can_have():
+    import numpy as np
+
+    from dzenv.env import DisasterZoneEnv
+    from dzenv.evaluate import eval_seed
+    from dzenv.rollout import rollout
+    from dzenv.worlds import episode_cost_bound, rescue_first
+
+    city = world("city16")
+    bound = episode_cost_bound(city.max_battery, city.max_steps)
+    assert city.reward_rescue == bound + 1 == rescue_first(24, 80)["reward_rescue"]
+    # Random play bumps, runs flat and dawdles: the dearest episodes there are. What they cost
+    # beside their rescues stays within the bound, so no cost outweighs a rescue.
+    rng = np.random.default_rng(0)
+    ro = rollout(lambda: DisasterZoneEnv(**city.kwargs()), [eval_seed(0, i) for i in range(40)],
+                 lambda states: rng.integers(0, 4, len(states)), n_parallel=40)
+    costs = ro.returns - city.reward_rescue * ro.rescued
+    assert (costs < 0).all() and (costs >= -bound).all() and ro.rescued.sum() > 0
+
+
+def test_under_the_city_reward_charging_alone_earns_less_than_the_rescue_planner():
+    # The +50 of ``aligned`` got this the wrong way round on the city: charging alone out-earned
+    # the rescue planner (return -217.2 against -404.7 on 100 held-out layouts of seed 0).
+    from agents.base import make_agent
+    from benchmarks.scripts.concept_policies import concept_policy
+    from dzenv.evaluate import evaluate_agent, evaluate_policy
+
+    city = world("city16")
+    for cfg, planner_wins in ((city, True), (city.replace(reward_rescue=50.0), False)):
+        charge = evaluate_policy(concept_policy(cfg, None), cfg, 12, 0)
+        plan = evaluate_agent(make_agent("planner", cfg), cfg, 12, 0)
+        assert plan["rescue_rate"] > charge["rescue_rate"] + 0.5
+        assert (plan["mean_return"] > charge["mean_return"]) == planner_wins

@@ -176,9 +176,10 @@ def comparison(study: Path, baseline: Path | None,
             diffs.append("best")
             continue
         d = paired_difference(rescue[row["agent"]], rescue[best])
-        inside = not (d.low > 0 or d.high < 0) if not math.isnan(d.low) else None
-        verdict = "too few seeds" if inside is None else (
-            "includes 0" if inside else "excludes 0")
+        if math.isnan(d.low):  # too few paired seeds for an interval
+            diffs.append(f"{d.mean:+.4f} vs {best}: too few seeds for an interval")
+            continue
+        verdict = "includes 0" if not (d.low > 0 or d.high < 0) else "excludes 0"
         diffs.append(f"{d.mean:+.4f} [{d.low:+.4f}, {d.high:+.4f}] vs {best}: {verdict}")
     table["difference_to_best"] = diffs
     return table.sort_values(["algorithm", "library"]).reset_index(drop=True), refs

@@ -5,7 +5,8 @@
         --set epsilon_decay=0.999995 --checkpoints 4
 
 Each seed trains a fresh agent (one core) on the thesis preset's layout sizes (``EnvConfig()``,
-v1 unless ``--rules``), then plays ``evaluate_policy(agent.predict, cfg, --eval-episodes,
+v1 unless ``--rules``; or a world of the ladder, ``--world``, with ``--env`` settings over its
+own), then plays ``evaluate_policy(agent.predict, cfg, --eval-episodes,
 seed=s)`` greedily and with epsilon 0.05 (a seeded wrapper). ``--checkpoints K`` also evaluates
 after each K-th of the budget (greedy only), to show whether the policy has settled. Prints one
 row per seed and the mean with a 95% bootstrap interval over seeds (``benchmarks.stats``).
@@ -79,6 +80,10 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=None,
                     help="training episodes (default: the thesis preset's qtable budget)")
     ap.add_argument("--rules", choices=["v1", "thesis"], default="v1")
+    ap.add_argument("--world", default=None,
+                    help="a world of dzenv.worlds instead of the thesis preset's sizes")
+    ap.add_argument("--env", action="extend", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="an environment setting over the world's, e.g. reward_rescue=3401")
     ap.add_argument("--normalise", action="store_true",
                     help="also play random and the return-objective oracle on each seed's "
                          "layouts and print the normalised return (0 random, 1 the best)")
@@ -88,13 +93,15 @@ def main(argv=None) -> int:
                     help="a qtable parameter, e.g. alpha=0.05 (a literal, as benchmarks.run reads"
                          " --set)")
     args = ap.parse_args(argv)
-    params = {}
-    for item in args.set:
-        name, sep, value = item.partition("=")
-        if not sep:
-            print(f"qtable_features: --set wants NAME=VALUE, got {item!r}", file=sys.stderr)
-            return 2
-        params[name] = parse_value(value)
+    params, env = {}, {}
+    for flag, items, into in (("--set", args.set, params), ("--env", args.env, env)):
+        for item in items:
+            name, sep, value = item.partition("=")
+            if not sep:
+                print(f"qtable_features: {flag} wants NAME=VALUE, got {item!r}",
+                      file=sys.stderr)
+                return 2
+            into[name] = parse_value(value)
     if args.episodes is None:
         from benchmarks.config import load_presets
 
@@ -103,14 +110,22 @@ def main(argv=None) -> int:
         print("qtable_features: --episodes, --checkpoints and --eval-episodes must be >= 1",
               file=sys.stderr)
         return 2
-    cfg = EnvConfig(rules=args.rules)
+    unknown = sorted(set(env) - set(EnvConfig().kwargs()))
     try:
+        if unknown:
+            raise ValueError(f"--env {unknown[0]!r} is not an environment setting; allowed: "
+                             f"{', '.join(EnvConfig().kwargs())}")
+        from dzenv.worlds import world
+
+        cfg = EnvConfig(rules=args.rules) if args.world is None else world(args.world)
+        cfg = cfg.replace(**env) if env else cfg
         make_agent("qtable", cfg, **params)
     except ValueError as exc:
         print(f"qtable_features: {exc}", file=sys.stderr)
         return 2
-    print(f"qtable {params or '(class defaults)'}, {args.episodes:,} episodes, rules "
-          f"{args.rules}, {args.eval_episodes} held-out layouts per seed")
+    where = f"world {args.world}" if args.world else f"rules {args.rules}"
+    print(f"qtable {params or '(class defaults)'}, {args.episodes:,} episodes, {where}"
+          f"{f' with {env}' if env else ''}, {args.eval_episodes} held-out layouts per seed")
     norm_head = " greedy norm. return | eps 0.05 norm. return |" if args.normalise else ""
     print("| seed | view | train s | rows | greedy rescue | eps 0.05 rescue | greedy return | "
           f"eps 0.05 return |{norm_head} greedy at checkpoints |")
