@@ -6,6 +6,7 @@ import json
 import math
 
 import pandas as pd
+import pytest
 
 from benchmarks.scripts.libraries import (
     comparison,
@@ -109,3 +110,26 @@ def test_no_curves_no_equal_time_figure(tmp_path):
     (study / "agents" / "p" / "ppo" / "seed0").mkdir(parents=True)
     got = comparison(study, None)[0]
     assert math.isnan(got.loc[0, "curve_rescue_at_equal_time"])
+
+
+def test_a_world_without_an_oracle_takes_its_planner_as_the_rescue_ceiling(tmp_path):
+    def row(agent, seed, rescue, ret=-100.0):
+        return {"preset": "p", "agent": agent, "extractor": "tree", "seed": seed,
+                "status": "ok", "agent_rescue_rate": rescue, "agent_explore_rescue_rate": rescue,
+                "agent_mean_return": ret, "training_seconds": 10.0, "fidelity_weighted": 0.5,
+                "rules_rescue_rate": 0.4}
+
+    study = _study(tmp_path, [row("ppo", s, 0.5) for s in range(3)]
+                   + [row("torchrl-ppo", s, 0.4 + 0.01 * s) for s in range(3)])
+    base = tmp_path / "base"
+    base.mkdir()
+    pd.DataFrame([row(a, s, r, -50.0) for s in range(3) for a, r in
+                  (("random", 0.1), ("nearest", 0.7), ("planner", 0.95))]).to_csv(
+        base / "summary.csv", index=False)
+    table, refs = comparison(study, base)
+    assert set(refs) == {"random", "nearest", "planner"}
+    assert refs["planner"]["rescue"] == pytest.approx(0.95)
+    assert table["normalised_return"].isna().all()  # only an oracle's return normalises
+    got = table.set_index("agent")
+    assert got.loc["torchrl-ppo", "difference_to_best"] == \
+        "-0.0900 vs ppo: too few seeds for an interval"

@@ -9,7 +9,11 @@ Agents are grouped by algorithm from their names (``ppo``, ``torchrl-ppo``, ``rl
 library is the prefix, none for Stable-Baselines3). ``--baseline`` is a study of the same
 preset with ``random``, ``nearest`` and ``oracle`` (the same held-out layouts, which a preset's
 validator seeds fix): their rescue rates and returns are the floor, the baseline and the
-ceiling, and normalise the return, (return - random) / (oracle - random).
+ceiling, and normalise the return, (return - random) / (oracle - random). Where the world has
+no oracle, its ``planner`` is the rescue ceiling and the return is not normalised:
+
+    python -m benchmarks.scripts.libraries --study results/libraries-battery8-matched \
+        --baseline results/ladder/battery8
 """
 
 from __future__ import annotations
@@ -123,7 +127,9 @@ def comparison(study: Path, baseline: Path | None,
     if baseline is not None:
         base = pd.read_csv(baseline / "summary.csv")
         base = base[base["status"] == "ok"]
-        for who in ("random", "nearest", "oracle"):
+        # ``planner``: the rescue ceiling of a world without an oracle (battery8's); it plays
+        # for rescues, not return, so returns are normalised against the oracle alone.
+        for who in ("random", "nearest", "oracle", "planner"):
             rows = base[base["agent"] == who].drop_duplicates("seed")
             if len(rows):
                 refs[who] = {"rescue": rows["agent_rescue_rate"].mean(),
