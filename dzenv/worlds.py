@@ -53,7 +53,8 @@ def rescue_first(max_battery: int, max_steps: int) -> dict:
     against (the city has none). ``aligned``'s +50 is not enough there: a charger-bound walk
     to a far survivor costs more than 50 in battery penalty, so sitting on a charger earns
     more return than following the rescue planner while rescuing almost nobody
-    (``python -m benchmarks.scripts.concept_policies --world city16 --reward-rescue 50``)."""
+    (``python -m benchmarks.scripts.concept_policies --world city16 --concept none
+    --reward-rescue 50 --planner``)."""
     return {"reward_rescue": episode_cost_bound(max_battery, max_steps) + 1.0,
             "reward_flat_step": -(2.0 + max_battery)}
 
