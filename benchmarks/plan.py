@@ -13,7 +13,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.config import HarnessError, StudyConfig, digest, flatten
+from benchmarks.config import HarnessError, StudyConfig, digest, env_defaults, flatten
 from benchmarks.folder import (
     STUDY_FILE,
     Cell,
@@ -21,10 +21,7 @@ from benchmarks.folder import (
     folder_problem,
     is_finished,
 )
-from dzenv.config import EnvConfig
 from dzenv.plumbing.files import read_json
-
-_ENV_DEFAULTS = EnvConfig().kwargs()
 
 
 @dataclass(frozen=True)
@@ -125,10 +122,11 @@ def _differ(old: dict, new: dict) -> list[str]:
     """The settings that differ between a record and this run. A record written before an
     environment setting existed lacks it: it reads as the setting's default (a new setting's
     default is what the world did before it), so older folders still take new cells."""
+    defaults = env_defaults()
+
     def filled(settings):
         env = settings.get("env")
-        return {**settings, "env": {**_ENV_DEFAULTS, **env}} if isinstance(env, dict) \
-            else settings
+        return {**settings, "env": {**defaults, **env}} if isinstance(env, dict) else settings
 
     old, new = flatten(filled(old)), flatten(filled(new))
     return sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))

@@ -47,19 +47,15 @@ def main(argv=None) -> int:
     import torch
 
     from agents import make_agent
+    from benchmarks.config import check_section, env_defaults
     from dzenv.config import EnvConfig
     from dzenv.evaluate import evaluate_policy
     from dzenv.worlds import world
 
-    unknown = sorted(set(env) - set(EnvConfig().kwargs()))
-    if unknown:
-        print(f"deep_agents: --env {unknown[0]!r} is not an environment setting; allowed: "
-              f"{', '.join(EnvConfig().kwargs())}", file=sys.stderr)
-        return 2
     torch.set_num_threads(1)
-    try:
+    try:  # a HarnessError (an unknown or mistyped --env setting) is a ValueError
         cfg = EnvConfig(rules=args.rules) if args.world is None else world(args.world)
-        cfg = cfg.replace(**env) if env else cfg
+        cfg = cfg.replace(**check_section("env", env, env_defaults())) if env else cfg
         agent = make_agent(args.agent, cfg, seed=args.seed, **params)
         wall, cpu = time.perf_counter(), time.process_time()
         curve = agent.learn(args.steps)

@@ -22,7 +22,7 @@ import numpy as np
 
 from agents import make_agent
 from agents.oracle import OracleAgent
-from benchmarks.config import parse_value
+from benchmarks.config import check_section, env_defaults, parse_value
 from benchmarks.scripts.ceilings import normalised_return
 from benchmarks.stats import bootstrap_ci
 from dzenv.config import EnvConfig
@@ -110,15 +110,11 @@ def main(argv=None) -> int:
         print("qtable_features: --episodes, --checkpoints and --eval-episodes must be >= 1",
               file=sys.stderr)
         return 2
-    unknown = sorted(set(env) - set(EnvConfig().kwargs()))
-    try:
-        if unknown:
-            raise ValueError(f"--env {unknown[0]!r} is not an environment setting; allowed: "
-                             f"{', '.join(EnvConfig().kwargs())}")
+    try:  # a HarnessError (an unknown or mistyped --env setting) is a ValueError
         from dzenv.worlds import world
 
         cfg = EnvConfig(rules=args.rules) if args.world is None else world(args.world)
-        cfg = cfg.replace(**env) if env else cfg
+        cfg = cfg.replace(**check_section("env", env, env_defaults())) if env else cfg
         make_agent("qtable", cfg, **params)
     except ValueError as exc:
         print(f"qtable_features: {exc}", file=sys.stderr)
