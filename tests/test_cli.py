@@ -202,3 +202,28 @@ def test_sb3_training_bar_stops_at_the_budget(monkeypatch):
     assert agent.model.num_timesteps == 104
     assert [(bar.desc, bar.n, bar.total) for bar in bars] == [("dqn", 100, 100)]
 
+
+
+# --- the figure scripts' --help ---------------------------------------------------------------
+def _scripts() -> list[str]:
+    from pathlib import Path
+
+    import benchmarks.scripts as scripts
+
+    return sorted(p.stem for p in Path(scripts.__file__).parent.glob("*.py")
+                  if p.stem != "__init__")
+
+
+@pytest.mark.parametrize("name", _scripts())
+def test_every_script_s_help_shows_its_docstring_whole(name, capsys):
+    """--help shows what the script measures and its example commands, as written: a first
+    line alone was often cut mid-sentence."""
+    import importlib
+
+    module = importlib.import_module(f"benchmarks.scripts.{name}")
+    with pytest.raises(SystemExit) as stop:
+        module.main(["--help"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    doc = module.__doc__.strip()
+    assert doc.split("\n\n")[0] in out and doc.splitlines()[-1].strip() in out

@@ -23,7 +23,8 @@ X C X S"""
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agents", nargs="+", default=["random", "qtable", "dqn", "oracle"])
     ap.add_argument("--scenarios", nargs="+", choices=["random", "fixed"],
                     default=["random", "fixed"])

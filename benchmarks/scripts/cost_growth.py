@@ -177,7 +177,8 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--worlds", nargs="+", default=list(WORLDS), help=", ".join(WORLDS))
     ap.add_argument("--steps", type=int, default=50_000, help="Gym API steps per world")
     ap.add_argument("--vector-steps", type=int, default=1_000_000,

@@ -118,7 +118,8 @@ def draw(name: str, cfg, agent_name: str, ep: dict, index: int, path: Path) -> N
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("docs/episodes"),
                         help="folder for the pictures (default docs/episodes)")
     parser.add_argument("--episode", type=int, default=None,

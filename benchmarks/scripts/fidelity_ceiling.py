@@ -83,7 +83,8 @@ def main(argv=None) -> int:
     from extractors.tree import WEIGHTINGS
 
     ap = argparse.ArgumentParser(prog="python -m benchmarks.scripts.fidelity_ceiling",
-                                 description=__doc__.splitlines()[0])
+                                 description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("study", type=Path)
     ap.add_argument("--agents", nargs="+", default=["qtable", "ppo", "dqn"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])

@@ -247,7 +247,7 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--study", type=Path, required=True, help="the study folder")
     parser.add_argument("--baseline", type=Path, default=None,

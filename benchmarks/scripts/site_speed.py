@@ -34,7 +34,8 @@ def browser(user_dir: str):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.scripts.site_speed",
-                                 description=__doc__.splitlines()[0])
+                                 description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("study", help="study folder with a site/ (python -m benchmarks.report --html)")
     ap.add_argument("--screenshot", metavar="PNG", help="save the landing page here")
     args = ap.parse_args(argv)

@@ -73,7 +73,7 @@ def plot(curves: pd.DataFrame, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="small", help="preset whose env is used (default small)")
     ap.add_argument("--episodes", type=int, default=20_000, help="training episodes per run")

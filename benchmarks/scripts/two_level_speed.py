@@ -61,7 +61,7 @@ def train(cfg, episodes: int, seed: int, params: dict, chunks: int) -> tuple:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="thesis")
     ap.add_argument("--episodes", type=int, nargs="+", default=[5_000, 20_000, 100_000])

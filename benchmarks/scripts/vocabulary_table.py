@@ -50,7 +50,8 @@ def main(argv=None) -> int:
     from dzenv.plumbing.files import atomic_write
 
     ap = argparse.ArgumentParser(prog="python -m benchmarks.scripts.vocabulary_table",
-                                 description=__doc__.splitlines()[0])
+                                 description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("study", type=Path)
     ap.add_argument("--sizes", nargs="+", type=int, default=[16, 64])
     ap.add_argument("--out", type=Path, default=None, help="also write the table here")
