@@ -27,7 +27,7 @@ import pandas as pd
 
 from benchmarks.config import HarnessError, resolve
 from benchmarks.stats import bootstrap_ci
-from dzenv.plumbing.files import atomic_path, atomic_write
+from dzenv.plumbing.files import atomic_write, save_figure
 from dzenv.plumbing.plugins import PluginLoadError
 
 FIDELITY_GOAL = 0.95
@@ -163,9 +163,7 @@ def plot_fronts(summary: pd.DataFrame, path: Path) -> Path:
                frameon=False)
     fig.tight_layout(rect=(0, 0.05 if len(agents) == 1 else 0.03, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def write_summary(rows: pd.DataFrame, out: Path, command: str) -> pd.DataFrame:

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from benchmarks.folder import Cell, agent_relpath  # noqa: E402
 from benchmarks.stats import MIN_SEEDS_FOR_CI, bootstrap_band  # noqa: E402
-from dzenv.plumbing.files import atomic_path  # noqa: E402
+from dzenv.plumbing.files import atomic_path, save_figure  # noqa: E402
 
 MAX_POINTS = 400
 
@@ -250,8 +250,7 @@ def _save(fig, path: Path, layout: bool = True) -> Path:
     if layout:
         fig.tight_layout()
     try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110, format="png")
+        save_figure(fig, path, dpi=110)
     finally:
         plt.close(fig)
     return path
@@ -318,7 +317,4 @@ def plot_validity(records_or_triple, path: str | Path, labels: Sequence[str] | N
     ax.set_title(title)
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
-    return path
+    return save_figure(fig, path)

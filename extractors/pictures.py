@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dzenv.keys import unpack_key
-from dzenv.plumbing.files import atomic_path
+from dzenv.plumbing.files import save_figure
 from dzenv.vocabularies import ALL_FEATURES
 from dzenv.world import ACTION_NAMES, CELL_SYMBOLS
 from extractors.formats import example_keys
@@ -147,7 +147,4 @@ def plot_rules(ruleset: RuleSet, path: str | Path, max_rules: int = MAX_DRAWN,
              "wall; pale blue: any of the values named (initials); dotted: any value",
              ha="center", va="bottom", fontsize=9, color="#444444")
     fig.tight_layout(rect=(0, 0.02, 1, 0.97))
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=90 if n > 16 else 110)
-    return path
+    return save_figure(fig, path, dpi=90 if n > 16 else 110)

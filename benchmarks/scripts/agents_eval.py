@@ -24,7 +24,7 @@ X C X S"""
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agents", nargs="+", default=["random", "qtable", "dqn", "oracle"])
     ap.add_argument("--scenarios", nargs="+", choices=["random", "fixed"],
                     default=["random", "fixed"])

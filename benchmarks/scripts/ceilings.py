@@ -276,7 +276,7 @@ def report(cfg: EnvConfig, n: int, rows: list[dict]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rules", choices=["v1", "thesis"], default="v1")
     ap.add_argument("--reward-rescue", type=float, default=None,
                     help="rescue reward (default: the thesis's 4)")

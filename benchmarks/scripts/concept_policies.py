@@ -58,7 +58,7 @@ def main(argv=None) -> int:
 
     directions = [f.name for f in KEY_VOCABULARY if f.name.endswith("_path")]
     parser = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--world", default="battery8", help=f"among {', '.join(WORLDS)}")
     parser.add_argument("--variant", default="", help="'', slip or deadlines")
     parser.add_argument("--concept", default="affordable_path",

@@ -8,9 +8,11 @@ vector env (64 worlds, next-step autoreset, the egocentric window that sees the 
 ``qtable``'s training seconds per 10,000 episodes on its preset's key; the exact oracle's and
 the planner's seconds per held-out layout and the oracle's plan size (the city's oracle is
 refused: its plan would not fit); and, from a published study folder of the world where there
-is one, the median training, experience, extraction and validation seconds per cell and their
-sum over the study (each agent's training once). Writes ``cost_growth.md`` (the table) and
-``cost_growth.png`` (cost against the number of cells, log scales) into ``--out``.
+is one, the median training, experience, extraction and validation seconds per cell, their
+sum over the study (each agent's training once), and each learner's median training seconds
+over its seeds (wall time in the study, so beside whatever else ran then). Writes
+``cost_growth.md`` (the table) and ``cost_growth.png`` (cost against the number of cells, log
+scales) into ``--out``.
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.config import resolve
-from dzenv.plumbing.files import atomic_path
+from benchmarks.scripts.ladder_table import BASELINE, FLOOR, PLANNERS
+from dzenv.plumbing.files import atomic_path, save_figure
 from dzenv.worlds import WORLDS, world
 
 PRESETS = {"thesis": "thesis", "battery8": "battery8", "city16": "city16"}
@@ -123,6 +126,9 @@ def study_costs(folder: Path) -> dict | None:
     trained = rows.drop_duplicates(["agent", "seed"])
     out["total_s"] = float(trained["training_seconds"].sum() + rows[list(_TIMES[1:])].sum().sum())
     out["cells"] = int(len(rows))
+    learners = trained[~trained.agent.isin((FLOOR, BASELINE, *PLANNERS))]
+    out["learners"] = {agent: (float(t.training_seconds.median()), int(len(t)))
+                       for agent, t in learners.groupby("agent")}
     return out
 
 
@@ -133,16 +139,18 @@ def table(rows: list[dict]) -> str:
     lines = ["| world | cells | Gym steps/s | vector steps/s (64 worlds) | qtable s per 10k "
              "episodes | oracle s/layout | oracle plan MiB | planner s/layout | study: train / "
              "experience / extract / validate s per cell (median) | study: cells, seconds in "
-             "all |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
+             "all | study: each learner's training s (median, seeds) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---|"]
     for r in rows:
         s = r.get("study") or {}
         per_cell = " / ".join(f(s.get(k), ".2f") for k in _TIMES) if s else "—"
         total = f"{s['cells']}, {s['total_s']:,.0f}" if s else "—"
+        learners = ", ".join(f"{agent} {t:,.0f} ({n})" for agent, (t, n)
+                             in s.get("learners", {}).items()) or "—"
         lines.append(f"| {r['world']} | {r['cells']} | {r['gym']:,.0f} | {r['vector']:,.0f} | "
                      f"{r['qtable_s']:.2f} | {f(r['oracle_s'], '.3f')} | "
                      f"{f(r['plan_mib'] if r['oracle_s'] is not None else None, '.1f')} | "
-                     f"{r['planner_s']:.4f} | {per_cell} | {total} |")
+                     f"{r['planner_s']:.4f} | {per_cell} | {total} | {learners} |")
     return "\n".join(lines)
 
 
@@ -171,14 +179,13 @@ def plot(rows: list[dict], path: Path) -> None:
     ax.set_title("What each world of the ladder costs")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--worlds", nargs="+", default=list(WORLDS), help=", ".join(WORLDS))
     ap.add_argument("--steps", type=int, default=50_000, help="Gym API steps per world")
     ap.add_argument("--vector-steps", type=int, default=1_000_000,

@@ -20,7 +20,7 @@ import time
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("agent", choices=("dqn", "ppo"))
     parser.add_argument("--steps", type=int, required=True, help="training budget (env steps)")
     parser.add_argument("--seed", type=int, default=0, help="training and evaluation seed")

@@ -62,7 +62,7 @@ def _fast(cfg: EnvConfig, n_steps: int, seed: int) -> float:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=100_000,
                    help="steps for the Gymnasium paths (default 100000)")
     p.add_argument("--fast-steps", type=int, default=None,

@@ -58,7 +58,7 @@ def draw(name: str, cfg, agent_name: str, ep: dict, index: int, path: Path) -> N
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
-    from dzenv.plumbing.files import atomic_path
+    from dzenv.plumbing.files import save_figure
 
     start = ep["start"]
     n_rows, n_cols = start.grid.shape
@@ -112,14 +112,13 @@ def draw(name: str, cfg, agent_name: str, ep: dict, index: int, path: Path) -> N
     bx.set_ylim(0, cfg.max_battery * 1.08)
     bx.tick_params(labelsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("docs/episodes"),
                         help="folder for the pictures (default docs/episodes)")
     parser.add_argument("--episode", type=int, default=None,

@@ -36,7 +36,7 @@ def synthetic_experience(n: int, seed: int = 0) -> Experience:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=float, default=[1e5, 1e6, 5e6])
     ap.add_argument("--generalise", action="store_true")
     args = ap.parse_args(argv)

@@ -61,7 +61,7 @@ def measure(name: str, variant: str, n: int, seed: int) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=100, help="held-out layouts per world")
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed (its layouts)")
     parser.add_argument("--worlds", nargs="+", default=None,

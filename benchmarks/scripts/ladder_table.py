@@ -74,7 +74,7 @@ def world_rows(folder: Path, ceiling: str | None) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("folders", nargs="+", type=Path, help="study folders, one per world")
     ap.add_argument("--ceiling", default=None, help=f"the ceiling agent ({' or '.join(PLANNERS)})")
     args = ap.parse_args(argv)

@@ -44,7 +44,7 @@ def measure(name: str, preset: str, steps: int) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="thesis-matched")
     parser.add_argument("--agents", nargs="+",
                         default=["ppo", "torchrl-ppo", "rllib-ppo", "dqn", "torchrl-dqn",

@@ -109,7 +109,7 @@ def monte_carlo(cfg, layouts, rollouts: int, seed: int) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--world", default="battery8", help=f"one of {', '.join(WORLDS)}")
     ap.add_argument("--slip", action="store_true", help="the world's slip variant (Monte Carlo)")
     ap.add_argument("--layouts", type=int, default=200, help="held-out layouts")

@@ -179,10 +179,9 @@ def plot(res: dict, path: Path) -> None:
     fig.suptitle(f"{res['agent']} + {res['extractor']}: on seed {res['seeds'][0]}'s held-out "
                  "states")
     fig.tight_layout()
-    from dzenv.plumbing.files import atomic_path
+    from dzenv.plumbing.files import save_figure
 
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

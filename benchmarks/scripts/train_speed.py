@@ -259,7 +259,7 @@ def _measure(rules: str, episodes: int, reference_episodes: int, transcription_s
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=THESIS_EPISODES)
     ap.add_argument("--rules", choices=["v1", "thesis", "both"], default="both")
     ap.add_argument("--reference-episodes", type=int, default=20_000,

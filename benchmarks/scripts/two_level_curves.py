@@ -21,7 +21,7 @@ from agents import make_agent
 from benchmarks.config import HarnessError, get_preset
 from benchmarks.plots import curve_band, plt, smooth_curve
 from dzenv.config import EnvConfig
-from dzenv.plumbing.files import atomic_path
+from dzenv.plumbing.files import atomic_path, save_figure
 
 MODES = ("off", "stochastic", "weighted")
 
@@ -68,7 +68,7 @@ def plot(curves: pd.DataFrame, path: Path) -> None:
     axes[0].legend(fontsize=8)
     fig.suptitle("qtable with and without Sun's rule level (mean, 95% band over seeds)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

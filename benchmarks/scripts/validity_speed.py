@@ -18,7 +18,7 @@ from extractors.validator import classify_pairs
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--pairs", nargs="+", type=float, default=[1e5, 1e6],
                         help="numbers of pairs (default: 1e5 1e6)")
     parser.add_argument("--repeats", type=int, default=3, help="runs per size (default: 3)")

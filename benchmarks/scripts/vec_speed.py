@@ -35,7 +35,7 @@ def _rate(venv, actions: np.ndarray) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n-envs", type=int, default=64)
     parser.add_argument("--steps", type=int, default=2_000_000,
                         help="environment steps for the vector env (all worlds together)")

@@ -1,7 +1,8 @@
-"""Files, written one way: atomically (readers never see half a file), and JSON."""
+"""Files, written one way: atomically (readers never see half a file), JSON, and pictures."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import uuid
@@ -53,3 +54,49 @@ def _jsonable(value):
     if hasattr(value, "tolist"):
         return value.tolist()
     return str(value)
+
+
+# A palette of this many colours holds every picture the project draws (rule diagrams, curves,
+# heatmaps) without visible loss, at about a third of a full-colour PNG's bytes: results/ is
+# committed, and its pictures were most of its size.
+PNG_COLOURS = 256
+
+
+def save_figure(fig, path: str | Path, **savefig_kwargs) -> Path:
+    """A matplotlib figure to ``path``, atomically; the format from the suffix (PNG without
+    one), a PNG as a ``PNG_COLOURS``-colour palette image."""
+    path = Path(path)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=fmt, **savefig_kwargs)
+    with atomic_path(path) as tmp:
+        if fmt == "png":
+            _write_palette_png(buffer, tmp)
+        else:
+            tmp.write_bytes(buffer.getvalue())
+    return path
+
+
+def shrink_png(path: str | Path) -> tuple[int, int]:
+    """Rewrite a PNG as ``save_figure`` writes one (for pictures drawn before it did);
+    returns its bytes before and after. A palette PNG is left as it is."""
+    from PIL import Image
+
+    path = Path(path)
+    before = path.stat().st_size
+    with Image.open(path) as image:
+        if image.mode == "P":
+            return before, before
+        data = io.BytesIO(path.read_bytes())
+    with atomic_path(path) as tmp:
+        _write_palette_png(data, tmp)
+    return before, path.stat().st_size
+
+
+def _write_palette_png(source, target: Path) -> None:
+    from PIL import Image
+
+    with Image.open(source) as image:
+        # Pictures are drawn on white: the alpha channel carries nothing.
+        image.convert("RGB").quantize(colors=PNG_COLOURS).save(target, format="png",
+                                                                optimize=True)
