@@ -39,7 +39,7 @@ ROW_KEYS = ("valid_pct", "obstacle_pct", "static_pct", "valid_pct_reachable",
             "reachable_pairs_pct", "fidelity", "fidelity_weighted",
             "coverage", "rules_rescue_rate", "rules_default_pct", "rules_fallback_rescue_rate",
             "agent_rescue_rate", "n_rules", "n_conditions", "extraction_seconds",
-            "agent_valid_pct", "agent_valid_pct_reachable")
+            "agent_valid_pct", "agent_valid_pct_reachable", "fidelity_ceiling")
 
 
 def _write_json(path: Path, obj) -> None:
@@ -114,7 +114,8 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
                if "vocabulary" in g else "symbolic"}
         for key in ("n_rules", "fidelity", "fidelity_weighted", "rules_rescue_rate",
                     "rescue_share", "agent_rescue_rate", "valid_pct", "valid_pct_reachable",
-                    "rules_default_pct", "agent_valid_pct", "agent_valid_pct_reachable"):
+                    "rules_default_pct", "agent_valid_pct", "agent_valid_pct_reachable",
+                    "fidelity_ceiling"):
             # Rows written before a key existed read NaN.
             values = g[key].to_numpy(dtype=float) if key in g else np.full(len(g), np.nan)
             _, lo, hi = bootstrap_ci(values, seed=0)

@@ -24,7 +24,7 @@ THESIS = {
 }
 ID_COLUMNS = ["preset", "agent", "extractor", "seed"]
 HEADLINE = ["valid_pct", "obstacle_pct", "static_pct", "agent_valid_pct", "fidelity",
-            "fidelity_weighted",
+            "fidelity_weighted", "fidelity_ceiling",
             "coverage", "rules_rescue_rate", "rules_default_pct", "rules_fallback_rescue_rate",
             "agent_rescue_rate", "agent_explore_rescue_rate", "rules_mean_return",
             "agent_mean_return",
@@ -58,6 +58,10 @@ GLOSSARY = {
     "fidelity_weighted": ("fidelity with each state weighted by the agent's gap between its "
                           "best and worst action value (VIPER's l(s); PPO: the log-probability "
                           "gap), so near-ties count little", "fraction 0-1", "higher"),
+    "fidelity_ceiling": ("the most fidelity_weighted any rule set in the same vocabulary could "
+                         "reach on the same held-out states: states with one feature row (one "
+                         "grid and position for exact-state rules) share an action, at best "
+                         "their weighted majority one", "fraction 0-1", ""),
     "coverage": ("share of held-out states where a rule other than the default fires",
                  "fraction 0-1", "higher"),
     "rules_rescue_rate": ("survivors rescued by the rules alone played as a policy (the "

@@ -35,7 +35,7 @@ GROUPS = (
     ("agent", (("agent_rescue_rate", "rescue"), ("agent_explore_rescue_rate", "exploring"),
                ("agent_mean_return", "return"))),
     ("rules' faithfulness", (("fidelity", "fidelity"), ("fidelity_weighted", "weighted"),
-                             ("coverage", "coverage"))),
+                             ("fidelity_ceiling", "ceiling"), ("coverage", "coverage"))),
     ("rules as a policy", (("rules_rescue_rate", "rescue"), ("rules_mean_return", "return"),
                            ("rules_default_pct", "default %"),
                            ("rules_fallback_rescue_rate", "no default"))),

@@ -79,6 +79,9 @@ class RuleChoice:
     planned: tuple[str, ...] = ()  # planned features its rules read (dzenv.features)
     cell: str | None = None        # a cell folder holding such a rule set, when there is one
     vocabulary: str | None = None  # the vocabulary its rules are written in, where known
+    # The most weighted fidelity any rule set in that language could reach on the same states
+    # (extractors.validator.fidelity_ceiling); NaN for records scored before it existed.
+    ceiling: float = math.nan
 
 
 @dataclass
@@ -161,7 +164,7 @@ def _from_cells(comp: pd.DataFrame, summary: pd.DataFrame, agent: str, budget: i
                       float(best.fidelity_weighted), float(best.get("valid_pct", math.nan)),
                       float(best.get("valid_pct_reachable", math.nan)),
                       float(best.get("rules_rescue_rate", math.nan)),
-                      planned, cell, vocabulary)
+                      planned, cell, vocabulary, float(best.get("fidelity_ceiling", math.nan)))
 
 
 def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int) -> RuleChoice | None:
@@ -174,7 +177,8 @@ def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int) -> Ru
                                     float(r.fidelity_weighted), float(r.valid_pct),
                                     float(getattr(r, "valid_pct_reachable", math.nan)),
                                     float(r.rules_rescue_rate),
-                                    vocabulary=vocab if isinstance(vocab, str) else None))
+                                    vocabulary=vocab if isinstance(vocab, str) else None,
+                                    ceiling=float(getattr(r, "fidelity_ceiling", math.nan))))
     if not found:
         return None
     return max(found, key=lambda c: (c.fidelity_weighted, -c.n_rules))
@@ -264,8 +268,9 @@ def _choice_text(c: RuleChoice | None) -> str:
     where = "" if c.source == "cells" else f" ({c.source})"
     plans = f"; reads planned {', '.join(c.planned)}" if c.planned else ""
     over = f" over {c.vocabulary}" if c.vocabulary else ""
+    ceiling = "" if math.isnan(c.ceiling) else f" (ceiling {c.ceiling:.3f})"
     return (f"{c.extractor}{where}: {c.n_rules:.0f} rules{over}, weighted fidelity "
-            f"{c.fidelity_weighted:.3f}, valid {c.valid_pct:.1f}%, rules rescue "
+            f"{c.fidelity_weighted:.3f}{ceiling}, valid {c.valid_pct:.1f}%, rules rescue "
             f"{_rate(c.rules_rescue_rate)}{plans}")
 
 
@@ -293,6 +298,9 @@ def verdict_markdown(verdicts: list[AgentVerdict]) -> str:
              "Wilcoxon test cannot reach p < 0.0625, so it is not used. Fewer than "
              f"{MIN_SEEDS_FOR_CI} seeds: too few to tell. *Best within N rules*: the highest "
              "weighted fidelity among the study's cells and its fronts with at most N rules; "
+             "its *ceiling* is the most any rule set in the same vocabulary could reach on the "
+             "same held-out states (each distinct feature row given its weighted majority "
+             "action; shown where the record has it); "
              "*planned* features are computed by a search around obstacles, so a rule reading "
              "them copies a planner.\n")
     return text

@@ -68,6 +68,9 @@ RECORD_KEYS = (
     # The agent's own validity on the same held-out states (``agent_validity``), all pairs and
     # where a survivor is reachable: what rules faithful to it would inherit.
     "agent_valid_pct", "agent_valid_pct_reachable",
+    # The most weighted fidelity any rule set in this one's language (its vocabulary's feature
+    # rows, or exact states) could have on these held-out states (``fidelity_ceiling``).
+    "fidelity_ceiling",
 )
 # The keys that need episodes played (NaN with ``score(..., policy=False)``).
 POLICY_KEYS = ("rules_mean_return", "rules_rescue_rate", "rules_success_rate",
@@ -295,6 +298,33 @@ def fidelity_coverage(ruleset: RuleSet, states: StateBatch, agent_actions: np.nd
     return out
 
 
+def in_sample_bound(groups: np.ndarray, actions: np.ndarray, weights: np.ndarray) -> float:
+    """The weighted majority action of each group of states (``groups``: a group index per
+    state), as a weighted fidelity: what a policy that can only tell the groups apart reaches
+    at best on these states."""
+    weights = np.asarray(weights, dtype=np.float64)
+    if len(groups) == 0 or weights.sum() <= 0:
+        return math.nan
+    table = np.zeros((int(groups.max()) + 1, 4))
+    np.add.at(table, (groups, np.asarray(actions)), weights)
+    return float(table.max(axis=1).sum() / weights.sum())
+
+
+def fidelity_ceiling(ruleset: RuleSet, states: StateBatch, agent_actions: np.ndarray,
+                     weights: np.ndarray | None) -> float:
+    """The fidelity ceiling of ``ruleset``'s language on these states: states it cannot tell
+    apart (the same feature row of its vocabulary; for exact-state rules, the same grid and
+    position) must share an action, so no rule set deciding every state in that language
+    agrees with the agent on more weight than each group's majority action holds."""
+    if weights is None or len(states) == 0:
+        return math.nan
+    if ruleset.exact_body:
+        _, groups = np.unique(state_keys(states), return_inverse=True)
+    else:
+        groups = ruleset.vocab.unique_rows(ruleset.features(states))[2]
+    return in_sample_bound(np.asarray(groups).ravel(), agent_actions, weights)
+
+
 def heldout_seeds(seed: int, n: int) -> list[int]:
     """Held-out layouts, as ``dzenv.evaluate``: ``EVAL_SEED_BASE + seed * 100_000 + i``."""
     return [eval_seed(int(seed), i) for i in range(n)]
@@ -457,6 +487,7 @@ class RuleValidator(Declared):
         rec["agent_valid_pct_reachable"] = own["valid_pct_reachable"]
         rec.update(largest_rule(ruleset, states))
         rec.update(simulatability(ruleset, states))
+        rec["fidelity_ceiling"] = fidelity_ceiling(ruleset, states, agent_actions, weights)
         if experience is not None and len(experience.states):
             tr = fidelity_coverage(ruleset, experience.states, experience.actions)
             tr.pop("fidelity_weighted")

@@ -217,6 +217,7 @@ def test_score_gives_one_flat_record():
     assert tuple(rec) == RECORD_KEYS
     assert all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rec.values())
     assert rec["fidelity"] == rec["fidelity_all"] == rec["fidelity_weighted"] == 1.0
+    assert rec["fidelity_ceiling"] == 1.0  # the agent is a function of the features
     heldout = val._agent_data(agent, need_eval=False)[0]
     assert rec["coverage"] == 1.0 - rules.decided_by_default(heldout).mean()
     assert rec["train_fidelity"] == 1.0
@@ -402,3 +403,40 @@ def test_simulatability_counts_what_a_reader_goes_through_to_the_deciding_rule()
     body = RuleSet([up_empty, wall_and_survivor], 3, 3, 20)
     assert simulatability(body, states)["rules_read_mean"] == pytest.approx(5 / 3)
     assert all(math.isnan(v) for v in simulatability(RuleSet([], 3, 3, 20), states).values())
+
+
+class ParityAgent(FeatureAgent):
+    """Acts on the parity of its battery, which no symbolic feature says (they read the
+    battery in four levels): rules over the symbolic vocabulary cannot copy it everywhere."""
+
+    name = "parity-test"
+
+    def action_values(self, states):
+        q = super().action_values(states)
+        odd = states.known_batteries(self.env_config.max_battery) % 2 == 1
+        q[odd] = 0.0
+        q[odd, 3] = 1.0
+        return q
+
+
+def test_the_fidelity_ceiling_is_each_feature_row_s_weighted_majority():
+    from extractors.validator import in_sample_bound
+
+    assert in_sample_bound(np.array([0, 0, 1]), np.array([1, 2, 3]),
+                           np.array([1.0, 3.0, 2.0])) == pytest.approx(5 / 6)
+    cfg = EnvConfig()
+    agent = ParityAgent(cfg)
+    exp = collect_experience(agent, cfg, n_episodes=10, seed=0)
+    rules = TreeExtractor(max_leaf_nodes=8).fit(exp).rules_
+    val = RuleValidator(cfg, n_heldout_episodes=5, seed=0)
+    rec = val.score(rules, agent, exp, policy=False)
+    states, actions, weights = val.heldout(agent)
+    # Written out independently: the weight of each (feature row, action), the best per row.
+    best = {}
+    for row, a, w in zip(map(tuple, rules.features(states)), actions, weights, strict=True):
+        best.setdefault(row, np.zeros(4))[a] += w
+    expected = sum(v.max() for v in best.values()) / weights.sum()
+    assert rec["fidelity_ceiling"] == pytest.approx(expected) and expected < 1.0
+    # A rule set with a default decides every state: it cannot beat its language's ceiling.
+    assert rules.default is not None
+    assert rec["fidelity_weighted"] <= rec["fidelity_ceiling"] + 1e-12

@@ -23,18 +23,7 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 DEFAULT_VOCABULARIES = ("symbolic", "perception", "concepts", "window")
-
-
-def in_sample_bound(vocab, x: np.ndarray, actions: np.ndarray, weights: np.ndarray) -> float:
-    """Weighted majority action per distinct row of ``x`` (feature rows of ``vocab``), as a
-    weighted fidelity."""
-    _, _, group = vocab.unique_rows(x)
-    table = np.zeros((group.max() + 1, 4))
-    np.add.at(table, (group, actions), weights)
-    return float(table.max(axis=1).sum() / weights.sum())
 
 
 def held_out_tree(x_train, y_train, w_train, x_test, y_test, w_test) -> float:
@@ -51,6 +40,7 @@ def measure(study: Path, agent_name: str, seed: int, vocabularies, episodes: int
     from dzenv.vocabularies import vocabulary
     from extractors.experience import collect_experience
     from extractors.tree import state_weights
+    from extractors.validator import in_sample_bound
 
     cell = next(study.glob(f"cells/*/{agent_name}/*/seed{seed}/config.json"))
     settings = json.loads(cell.read_text())["settings"]
@@ -71,7 +61,7 @@ def measure(study: Path, agent_name: str, seed: int, vocabularies, episodes: int
             "features": len(vocab.features), "planned": len(vocab.planned),
             "heldout_states": len(states), "training_states": len(experience.states),
             "training_episodes": exp_settings.get("n_episodes"), "weighting": weighting,
-            "in_sample_bound": in_sample_bound(vocab, x_test, actions, weights),
+            "in_sample_bound": in_sample_bound(vocab.unique_rows(x_test)[2], actions, weights),
             "held_out_tree": held_out_tree(vocab.one_hot(x_train), experience.actions,
                                            w_train, vocab.one_hot(x_test), actions, weights),
         })
