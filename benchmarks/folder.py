@@ -118,6 +118,35 @@ def folder_problem(folder: Path) -> str | None:
     return None
 
 
+def rewrite_listed_file(path: Path, rewrite) -> bool:
+    """Run ``rewrite(path)`` (which changes the file in place) on a file a finished folder's
+    manifest may list (the nearest ``manifest.json`` above it that names it), and keep that
+    manifest true: its entry is updated where the file matched it before, so a whole folder
+    stays whole; a file that did not match is rewritten and its folder left as damaged as it
+    was. Returns whether a manifest entry was updated."""
+    path = Path(path)
+    owner, rel, files = None, None, None
+    for folder in path.parents:
+        manifest = folder / MANIFEST
+        if manifest.is_file():
+            try:
+                listed = json.loads(manifest.read_text())["files"]
+            except (OSError, ValueError, KeyError, TypeError):
+                listed = None
+            name = str(path.relative_to(folder))
+            if isinstance(listed, dict) and name in listed:
+                owner, rel, files = folder, name, listed
+            break
+    matched = files is not None and files[rel] == {"size": path.stat().st_size,
+                                                   "sha256": _sha256(path)}
+    rewrite(path)
+    if not matched:
+        return False
+    files[rel] = {"size": path.stat().st_size, "sha256": _sha256(path)}
+    write_json(owner / MANIFEST, {"files": files})
+    return True
+
+
 # --- atomic folders --------------------------------------------------------------------------
 def new_staging(root: Path) -> Path:
     path = Path(root) / STAGING / uuid.uuid4().hex

@@ -74,3 +74,39 @@ def test_the_shrink_script_rewrites_a_folder_and_refuses_a_missing_one(tmp_path,
     assert "1 PNGs" in capsys.readouterr().out
     assert main([str(tmp_path / "missing")]) == 2
     assert "missing is not a folder" in capsys.readouterr().err
+
+
+def test_shrinking_a_finished_cell_s_picture_keeps_the_cell_finished(tmp_path):
+    """A cell is finished when its files match its manifest: the shrink updates the entry of
+    a picture that matched, and leaves a folder that was already damaged damaged."""
+    from benchmarks.folder import folder_problem, write_manifest
+    from benchmarks.scripts.shrink_pictures import main
+
+    for name in ("whole", "damaged"):
+        cell = tmp_path / "cells" / name
+        cell.mkdir(parents=True)
+        fig, ax = plt.subplots(figsize=(3, 2))
+        ax.plot(np.sin(np.linspace(0, 9, 200)))
+        fig.savefig(cell / "rules.png", dpi=80)
+        plt.close(fig)
+        (cell / "metrics.json").write_text("{}")
+        write_manifest(cell)
+    (tmp_path / "cells" / "damaged" / "metrics.json").write_text('{"edited": 1}')
+    assert main([str(tmp_path)]) == 0
+    assert Image.open(tmp_path / "cells" / "whole" / "rules.png").mode == "P"
+    assert folder_problem(tmp_path / "cells" / "whole") is None
+    assert "metrics.json" in folder_problem(tmp_path / "cells" / "damaged")
+
+
+def test_a_picture_that_no_longer_matched_its_manifest_is_not_blessed(tmp_path):
+    from benchmarks.folder import folder_problem, rewrite_listed_file, write_manifest
+
+    fig, ax = plt.subplots(figsize=(3, 2))
+    ax.plot([0, 1], [1, 0])
+    fig.savefig(tmp_path / "rules.png", dpi=80)
+    plt.close(fig)
+    write_manifest(tmp_path)
+    with open(tmp_path / "rules.png", "ab") as fh:  # changed after the folder was finished
+        fh.write(b"\0")
+    assert rewrite_listed_file(tmp_path / "rules.png", shrink_png) is False
+    assert "rules.png" in folder_problem(tmp_path)

@@ -4,7 +4,9 @@ the full-colour PNGs drawn before; prints the bytes before and after.
 
     python -m benchmarks.scripts.shrink_pictures results docs
 
-Palette PNGs are left as they are, so a second run changes nothing.
+Palette PNGs are left as they are, so a second run changes nothing. A picture in a finished
+study cell is listed in the cell's manifest: its entry is updated with it (where the picture
+matched it before), so the cell stays finished.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from benchmarks.folder import rewrite_listed_file
 from dzenv.plumbing.files import shrink_png
 
 
@@ -29,8 +32,9 @@ def main(argv=None) -> int:
     for folder in args.folders:
         before = after = 0
         for path in sorted(folder.rglob("*.png")):
-            b, a = shrink_png(path)
-            before, after, files = before + b, after + a, files + 1
+            b = path.stat().st_size
+            rewrite_listed_file(path, shrink_png)
+            before, after, files = before + b, after + path.stat().st_size, files + 1
         print(f"{folder}: {before:,} -> {after:,} bytes")
         total_before, total_after = total_before + before, total_after + after
     print(f"{files} PNGs: {total_before:,} -> {total_after:,} bytes")
