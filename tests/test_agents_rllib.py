@@ -81,3 +81,36 @@ def test_a_rescue_reward_of_its_own_is_the_reward_its_env_runners_play():
     assert agent._config().env_config["env"]["reward_rescue"] == 40.0
     assert make_agent("rllib-dqn", CHECK_WORLD)._config().env_config["env"][
         "reward_rescue"] == CHECK_WORLD.reward_rescue
+
+
+@needs_rllib
+def test_in_a_study_on_the_ray_executor_it_trains_in_the_study_s_ray_session(tmp_path):
+    """The harness's Ray executor runs each cell as a Ray task; the RLlib agent finds Ray
+    already up there and trains inside the task (no Ray of its own, no resources of its own
+    beyond the task's CPU), to the same numbers as the local executor."""
+    import json
+
+    import ray
+    from harness_support import timing_free
+
+    from benchmarks.config import resolve
+    from benchmarks.executors import LocalExecutor, RayExecutor
+    from benchmarks.study import run_study
+
+    overrides = ["agents.rllib-ppo.budget=128"] + [
+        f"agents.rllib-ppo.{k}={v}" for k, v in SMALL["rllib-ppo"].items()]
+    config = resolve("tiny", overrides, ["rllib-ppo"], ["tree"])
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        run = run_study(config, [0], tmp_path / "ray", RayExecutor(), ["test"], quiet=True)
+    finally:
+        if started_here:
+            ray.shutdown()
+    assert run.failed == 0
+    run_study(config, [0], tmp_path / "local", LocalExecutor(1), ["test"], quiet=True)
+    rel = "cells/tiny/rllib-ppo/tree/seed0/metrics.json"
+    remote, local = (json.loads((tmp_path / f / rel).read_text()) for f in ("ray", "local"))
+    assert remote["status"] == "ok"
+    assert timing_free(remote) == timing_free(local)
