@@ -16,6 +16,23 @@ from scipy.stats import bootstrap, trim_mean
 MIN_SEEDS_FOR_CI = 5
 
 
+def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float, float]:
+    """``(mean, low, high)``: Student's t interval of the mean, for the few-seed case the
+    bootstrap cannot serve (with 3 seeds a percentile bootstrap is their range). It assumes the
+    values roughly normal, and with few of them it is wide: that width is the honest answer.
+    NaNs are dropped; fewer than two values give NaN bounds."""
+    from scipy.stats import t
+
+    values = np.asarray(values, dtype=float)
+    values = values[~np.isnan(values)]
+    mean = float(values.mean()) if len(values) else float("nan")
+    if len(values) < 2:
+        return mean, float("nan"), float("nan")
+    half = float(t.ppf(0.5 + confidence / 2, len(values) - 1) * values.std(ddof=1)
+                 / np.sqrt(len(values)))
+    return mean, mean - half, mean + half
+
+
 def iqm(values, axis=None) -> np.ndarray | float:
     """Interquartile mean: the mean of the middle 50% (a 25% trimmed mean), robust to outliers
     yet less noisy than the median."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -131,5 +132,16 @@ def test_a_world_without_an_oracle_takes_its_planner_as_the_rescue_ceiling(tmp_p
     assert refs["planner"]["rescue"] == pytest.approx(0.95)
     assert table["normalised_return"].isna().all()  # only an oracle's return normalises
     got = table.set_index("agent")
+    # Three seeds: Student's t on the paired differences -0.10, -0.09, -0.08 (sd 0.01;
+    # t(0.975, 2) = 4.3027 from the tables), half-width 4.3027 * 0.01 / sqrt(3) = 0.0248.
     assert got.loc["torchrl-ppo", "difference_to_best"] == \
-        "-0.0900 vs ppo: too few seeds for an interval"
+        "-0.0900 [-0.1148, -0.0652] vs ppo: excludes 0, t interval over 3 seeds"
+
+
+def test_t_interval_by_hand_and_with_too_few_values():
+    from benchmarks.stats import t_interval
+
+    mean, low, high = t_interval([1.0, 2.0, 3.0, np.nan])
+    assert mean == 2.0 and (low, high) == pytest.approx((2 - 2.4841, 2 + 2.4841), abs=1e-4)
+    one = t_interval([0.5])
+    assert one[0] == 0.5 and math.isnan(one[1]) and math.isnan(one[2])

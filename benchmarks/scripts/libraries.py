@@ -10,7 +10,9 @@ library is the prefix, none for Stable-Baselines3). ``--baseline`` is a study of
 preset with ``random``, ``nearest`` and ``oracle`` (the same held-out layouts, which a preset's
 validator seeds fix): their rescue rates and returns are the floor, the baseline and the
 ceiling, and normalise the return, (return - random) / (oracle - random). Where the world has
-no oracle, its ``planner`` is the rescue ceiling and the return is not normalised:
+no oracle, its ``planner`` is the rescue ceiling and the return is not normalised. The
+difference to the best library gets a 95% bootstrap interval from 5 paired seeds, and
+Student's t interval from 2 to 4 (``benchmarks.stats.t_interval``):
 
     python -m benchmarks.scripts.libraries --study results/libraries-battery8-matched \
         --baseline results/ladder/battery8
@@ -25,7 +27,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from benchmarks.stats import bootstrap_ci
+from benchmarks.stats import bootstrap_ci, t_interval
 from benchmarks.verdict import paired_difference
 
 LIBRARIES = {"": "Stable-Baselines3", "torchrl-": "TorchRL", "rllib-": "RLlib"}
@@ -182,11 +184,20 @@ def comparison(study: Path, baseline: Path | None,
             diffs.append("best")
             continue
         d = paired_difference(rescue[row["agent"]], rescue[best])
-        if math.isnan(d.low):  # too few paired seeds for an interval
+        how = ""
+        if math.isnan(d.low) and d.n_seeds >= 2:
+            # Too few seeds for the bootstrap: Student's t on the paired differences.
+            paired = pd.concat([rescue[row["agent"]], rescue[best]], axis=1,
+                               join="inner").dropna()
+            _, low, high = t_interval(paired.iloc[:, 0] - paired.iloc[:, 1])
+            d = type(d)(d.mean, low, high, d.n_seeds)
+            how = f", t interval over {d.n_seeds} seeds"
+        if math.isnan(d.low):  # too few paired seeds for any interval
             diffs.append(f"{d.mean:+.4f} vs {best}: too few seeds for an interval")
             continue
         verdict = "includes 0" if not (d.low > 0 or d.high < 0) else "excludes 0"
-        diffs.append(f"{d.mean:+.4f} [{d.low:+.4f}, {d.high:+.4f}] vs {best}: {verdict}")
+        diffs.append(f"{d.mean:+.4f} [{d.low:+.4f}, {d.high:+.4f}] vs {best}: "
+                     f"{verdict}{how}")
     table["difference_to_best"] = diffs
     return table.sort_values(["algorithm", "library"]).reset_index(drop=True), refs
 
@@ -230,7 +241,9 @@ def markdown(table: pd.DataFrame, refs: dict, study: Path) -> str:
             "" if pd.isna(v) else f"{v:.4f}" for v in row) + " |")
     lines += ["", "rescue: greedy held-out rescue rate, mean over seeds [95% bootstrap interval]; "
               "difference_to_best: paired by seed, to the library of the same algorithm with "
-              "the highest mean; training_s and steps_per_s: the cells' training wall time, "
+              "the highest mean, with a 95% bootstrap interval from 5 seeds and Student's t "
+              "interval below that (3 seeds: wide, and it assumes the differences roughly "
+              "normal); training_s and steps_per_s: the cells' training wall time, "
               "beside whatever else the study ran at once; best_rules_fidelity_weighted: the "
               "highest weighted fidelity among the study's extractors, per seed, averaged; "
               "curve_rescue_at_equal_time: the rescue rate of the training episodes (exploring, "
