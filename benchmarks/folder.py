@@ -96,8 +96,18 @@ def write_manifest(folder: Path) -> None:
     write_json(folder / MANIFEST, {"files": files})
 
 
+def left_local(folder: Path, rel: str) -> bool:
+    """Whether a published study may lack this file of a finished folder: what .gitignore
+    keeps out of the repository (the learning curves, the thesis text written again from
+    rules.json, RER's large rules.json, whose rules_readable.txt holds every rule). A fresh
+    clone has none of them, and its folders are whole without them."""
+    return rel in ("curve.csv", "rules.txt") or (rel == "rules.json"
+                                                  and folder.parent.name == "rer")
+
+
 def folder_problem(folder: Path) -> str | None:
-    """None if ``folder`` matches its manifest, else what is wrong, in a few words."""
+    """None if ``folder`` matches its manifest, else what is wrong, in a few words. A file
+    that is present must match; one that is absent is damage unless it is ``left_local``."""
     try:
         files = json.loads((folder / MANIFEST).read_text())["files"]
         if not isinstance(files, dict):
@@ -109,6 +119,8 @@ def folder_problem(folder: Path) -> str | None:
     for rel, want in files.items():
         path = folder / rel
         if not path.is_file():
+            if left_local(folder, rel) and not path.exists():
+                continue
             return f"{rel} is missing"
         size = path.stat().st_size
         if size != want.get("size"):

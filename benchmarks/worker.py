@@ -188,7 +188,8 @@ def _run_cell(unit: WorkUnit, pending: PendingCell, root: Path, shared: _Trained
         formats.write_thesis_text(ruleset, tmp / "rules.txt")
     plot_rules(ruleset, tmp / "rules.png", title=f"{unit.agent} + {pending.extractor}, seed "
                                                  f"{unit.seed}: {len(ruleset)} rules")
-    shutil.copyfile(shared.folder / "curve.csv", tmp / "curve.csv")
+    if (shared.folder / "curve.csv").is_file():  # a published agent's is left local
+        shutil.copyfile(shared.folder / "curve.csv", tmp / "curve.csv")
     training = shared.training
     metrics = {"status": "ok", **asdict(cell), **record,
                "training_seconds": training["training_seconds"],

@@ -108,7 +108,8 @@ DAMAGE = [  # (file in the study folder, how, what the warning must name)
     ("cells/tiny/random/kmeans/seed0/metrics.json", "{}", "metrics.json"),
     ("cells/tiny/qtable/kmeans/seed0/metrics.json", "[]", "metrics.json"),
     ("cells/tiny/random/kmeans/seed0/rules.json", "delete", "rules.json"),
-    ("cells/tiny/qtable/kmeans/seed0/rules.txt", "delete", "rules.txt"),
+    ("cells/tiny/qtable/kmeans/seed0/rules.txt", "truncate", "rules.txt"),
+    ("cells/tiny/qtable/kmeans/seed0/curve.csv", "truncate", "curve.csv"),
     ("cells/tiny/qtable/kmeans/seed0/config.json", "truncate", "config.json"),
     ("cells/tiny/random/kmeans/seed0/metrics.json", "truncate", "metrics.json"),
     ("agents/tiny/qtable/seed0/agent/q_table.npz", "truncate", "q_table.npz"),
@@ -137,6 +138,34 @@ def test_damaged_file_is_named_and_redone(study, tmp_path, capsys, rel, how, wor
     assert folder_problem(out / folder) is None  # whole again, with a fresh manifest
     assert _snapshot(out) == before  # the same numbers (same seed)
     assert "0 failed or missing" in (out / "report.md").read_text()
+
+
+def test_a_fresh_clone_s_study_lacks_what_git_leaves_local_and_is_still_whole(study, tmp_path,
+                                                                              capsys):
+    """.gitignore keeps learning curves and the thesis text out of the repository: a study
+    folder without them (as a clone has it) is reused, not redone, and takes new cells."""
+    import shutil
+
+    out = tmp_path / "clone"
+    shutil.copytree(study, out, symlinks=True)
+    before = _snapshot(out)
+    gone = [p for name in ("curve.csv", "rules.txt") for p in out.rglob(name)]
+    assert gone
+    for path in gone:
+        path.unlink()
+    trained = (out / "agents/tiny/qtable/seed0/training.json").stat().st_mtime_ns
+    capsys.readouterr()
+    assert main([*BASE, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "damaged" not in err, err
+    assert _snapshot(out) == before
+    assert (out / "agents/tiny/qtable/seed0/training.json").stat().st_mtime_ns == trained
+    # A new extractor's cells on the reused agents, whose curves are not there.
+    with_tree = BASE[:BASE.index("kmeans") + 1] + ["tree"] + BASE[BASE.index("kmeans") + 1:]
+    assert main([*with_tree, "--out", str(out)]) == 0
+    assert "damaged" not in capsys.readouterr().err
+    assert (out / "cells/tiny/qtable/tree/seed0/metrics.json").is_file()
+    assert (out / "agents/tiny/qtable/seed0/training.json").stat().st_mtime_ns == trained
 
 
 def test_damaged_agent_is_retrained_even_when_its_cells_are_whole(study, tmp_path, capsys):
@@ -524,3 +553,13 @@ def test_the_rules_axis_ticks_whole_numbers(tmp_path, monkeypatch):
     monkeypatch.setattr(plt, "close", lambda fig: ticks.extend(fig.axes[0].get_xticks()))
     plots.rules_vs_fidelity(rows, tmp_path / "r.png")
     assert ticks and all(float(t).is_integer() for t in ticks)
+
+
+def test_only_what_git_leaves_local_may_be_absent():
+    from benchmarks.folder import left_local
+
+    rer, tree = Path("cells/p/a/rer/seed0"), Path("cells/p/a/tree/seed0")
+    assert left_local(rer, "rules.json") and not left_local(tree, "rules.json")
+    assert left_local(tree, "curve.csv") and left_local(tree, "rules.txt")
+    assert not any(left_local(tree, n) for n in ("metrics.json", "config.json", "rules.png",
+                                                 "rules_readable.txt", "agent/q_table.npz"))
