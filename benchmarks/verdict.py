@@ -52,12 +52,17 @@ class Difference:
         return f"{self.mean:+.3f} [{self.low:+.3f}, {self.high:+.3f}], {word}"
 
 
+def paired_differences(a: pd.Series, b: pd.Series) -> np.ndarray:
+    """``a - b`` seed by seed, over the seeds both have (Series indexed by seed)."""
+    both = pd.concat([a, b], axis=1, join="inner").dropna()
+    return (both.iloc[:, 0] - both.iloc[:, 1]).to_numpy(dtype=float)
+
+
 def paired_difference(a: pd.Series, b: pd.Series, seed: int = 0) -> Difference:
     """``a - b`` over the seeds both have (Series indexed by seed)."""
-    both = pd.concat([a, b], axis=1, join="inner").dropna()
-    if both.empty:
+    diff = paired_differences(a, b)
+    if len(diff) == 0:
         return Difference(math.nan, math.nan, math.nan, 0)
-    diff = (both.iloc[:, 0] - both.iloc[:, 1]).to_numpy(dtype=float)
     mean, low, high = bootstrap_ci(diff, seed=seed)
     if len(diff) < MIN_SEEDS_FOR_CI:
         low = high = math.nan

@@ -19,6 +19,15 @@ def _figure():
     return fig
 
 
+def _full_colour_png(path, dpi=80):
+    """A curve drawn the way pictures were written before save_figure: a full-colour PNG."""
+    fig, ax = plt.subplots(figsize=(3, 2))
+    ax.plot(np.sin(np.linspace(0, 9, 200)), label="a curve")
+    ax.legend()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
 def test_a_png_is_written_as_a_palette_image_with_the_same_pixels(tmp_path):
     fig = _figure()
     fig.savefig(tmp_path / "full.png", dpi=50)
@@ -50,12 +59,8 @@ def test_a_failed_drawing_leaves_the_old_file_and_no_temporary(tmp_path):
 
 
 def test_shrink_png_rewrites_a_full_colour_png_once(tmp_path):
-    fig, ax = plt.subplots(figsize=(4, 3))
-    ax.plot(np.sin(np.linspace(0, 20, 400)), label="a curve")
-    ax.legend()
     path = tmp_path / "curve.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _full_colour_png(path, dpi=100)
     before, after = shrink_png(path)
     assert after < before and Image.open(path).mode == "P"
     assert shrink_png(path) == (after, after)
@@ -64,11 +69,8 @@ def test_shrink_png_rewrites_a_full_colour_png_once(tmp_path):
 def test_the_shrink_script_rewrites_a_folder_and_refuses_a_missing_one(tmp_path, capsys):
     from benchmarks.scripts.shrink_pictures import main
 
-    fig, ax = plt.subplots(figsize=(3, 2))
-    ax.plot(np.cos(np.linspace(0, 9, 200)))
     (tmp_path / "sub").mkdir()
-    fig.savefig(tmp_path / "sub" / "a.png", dpi=80)
-    plt.close(fig)
+    _full_colour_png(tmp_path / "sub" / "a.png")
     assert main([str(tmp_path)]) == 0
     assert Image.open(tmp_path / "sub" / "a.png").mode == "P"
     assert "1 PNGs" in capsys.readouterr().out
@@ -85,10 +87,7 @@ def test_shrinking_a_finished_cell_s_picture_keeps_the_cell_finished(tmp_path):
     for name in ("whole", "damaged"):
         cell = tmp_path / "cells" / name
         cell.mkdir(parents=True)
-        fig, ax = plt.subplots(figsize=(3, 2))
-        ax.plot(np.sin(np.linspace(0, 9, 200)))
-        fig.savefig(cell / "rules.png", dpi=80)
-        plt.close(fig)
+        _full_colour_png(cell / "rules.png")
         (cell / "metrics.json").write_text("{}")
         write_manifest(cell)
     (tmp_path / "cells" / "damaged" / "metrics.json").write_text('{"edited": 1}')
@@ -101,10 +100,7 @@ def test_shrinking_a_finished_cell_s_picture_keeps_the_cell_finished(tmp_path):
 def test_a_picture_that_no_longer_matched_its_manifest_is_not_blessed(tmp_path):
     from benchmarks.folder import folder_problem, rewrite_listed_file, write_manifest
 
-    fig, ax = plt.subplots(figsize=(3, 2))
-    ax.plot([0, 1], [1, 0])
-    fig.savefig(tmp_path / "rules.png", dpi=80)
-    plt.close(fig)
+    _full_colour_png(tmp_path / "rules.png")
     write_manifest(tmp_path)
     with open(tmp_path / "rules.png", "ab") as fh:  # changed after the folder was finished
         fh.write(b"\0")

@@ -28,7 +28,7 @@ from pathlib import Path
 import pandas as pd
 
 from benchmarks.stats import bootstrap_ci, t_interval
-from benchmarks.verdict import paired_difference
+from benchmarks.verdict import Difference, paired_difference, paired_differences
 
 LIBRARIES = {"": "Stable-Baselines3", "torchrl-": "TorchRL", "rllib-": "RLlib"}
 
@@ -187,10 +187,8 @@ def comparison(study: Path, baseline: Path | None,
         how = ""
         if math.isnan(d.low) and d.n_seeds >= 2:
             # Too few seeds for the bootstrap: Student's t on the paired differences.
-            paired = pd.concat([rescue[row["agent"]], rescue[best]], axis=1,
-                               join="inner").dropna()
-            _, low, high = t_interval(paired.iloc[:, 0] - paired.iloc[:, 1])
-            d = type(d)(d.mean, low, high, d.n_seeds)
+            _, low, high = t_interval(paired_differences(rescue[row["agent"]], rescue[best]))
+            d = Difference(d.mean, low, high, d.n_seeds)
             how = f", t interval over {d.n_seeds} seeds"
         if math.isnan(d.low):  # too few paired seeds for any interval
             diffs.append(f"{d.mean:+.4f} vs {best}: too few seeds for an interval")

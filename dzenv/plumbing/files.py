@@ -83,11 +83,12 @@ def shrink_png(path: str | Path) -> tuple[int, int]:
     from PIL import Image
 
     path = Path(path)
-    before = path.stat().st_size
-    with Image.open(path) as image:
+    data = io.BytesIO(path.read_bytes())
+    before = len(data.getvalue())
+    with Image.open(data) as image:
         if image.mode == "P":
             return before, before
-        data = io.BytesIO(path.read_bytes())
+    data.seek(0)
     with atomic_path(path) as tmp:
         _write_palette_png(data, tmp)
     return before, path.stat().st_size
