@@ -60,7 +60,8 @@ SB3_MATCHED = {
     "rllib-dqn": {"learning_rate": 5e-4, "buffer_size": 200_000, "batch_size": 256,
                   "learning_starts": 10_000, "target_update_interval": 8_000,
                   "replay_ratio": 8.0, "exploration_fraction": 0.2, "double_dqn": False,
-                  "dueling": False, "prioritized": False, "max_grad_norm": 10.0},
+                  "dueling": False, "prioritized": False, "max_grad_norm": 10.0,
+                  "train_freq": 32},
 }
 
 
@@ -185,6 +186,7 @@ class RLlibAgent(Agent):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             algo = self._config().build_algo()
+        self._after_build(algo)
         buffer = getattr(algo, "local_replay_buffer", None)
         if buffer is not None and hasattr(buffer, "rng"):
             # RLlib's episode buffers draw from np.random.default_rng(seed=None), whatever the
@@ -196,9 +198,10 @@ class RLlibAgent(Agent):
 
             bar = tqdm(total=budget, desc=self.name, unit="step", leave=False)
         try:
-            steps = 0
+            steps, result = 0, {}
             while steps < budget:
-                steps = int(algo.train()["num_env_steps_sampled_lifetime"])
+                result = algo.train()
+                steps = int(result["num_env_steps_sampled_lifetime"])
                 if bar is not None:
                     bar.update(min(steps, budget) - bar.n)
             rows = _episode_rows(algo.env_runner.env)
@@ -211,6 +214,10 @@ class RLlibAgent(Agent):
                 bar.close()
             algo.stop()
         self.trained_steps_ = getattr(self, "trained_steps_", 0) + steps
+        # What the learner trained on, in samples: against trained_steps_, the replay ratio
+        # RLlib ran (DQN), which its runner's sampling can make differ from the one asked for.
+        self.replayed_samples_ = int(result.get("learners", {}).get("__all_modules__", {}).get(
+            "num_env_steps_trained_lifetime", 0))
         return world_returns(pd.DataFrame(rows, columns=list(CURVE_COLUMNS)), self.env_config,
                              self.rescue_reward)
 
@@ -229,6 +236,9 @@ class RLlibAgent(Agent):
 
     def _values(self, obs):
         raise NotImplementedError
+
+    def _after_build(self, algo) -> None:
+        """Settings RLlib's config cannot express, applied to the built learner."""
 
     def save_state(self, folder: Path) -> None:
         import torch
@@ -256,7 +266,8 @@ class RLlibPPOAgent(RLlibAgent):
                    "n_epochs": Int(1), "gae_lambda": Real(0.0, 1.0), "ent_coef": Real(0.0),
                    "clip_epsilon": Real(0.0, open_low=True), "vf_coef": Real(0.0),
                    "kl_coef": Real(0.0), "vf_clip": Real(0.0, open_low=True),
-                   "vf_share_layers": BOOL}
+                   "vf_share_layers": BOOL, "orthogonal_init": BOOL,
+                   "adam_eps": Real(0.0, open_low=True)}
     learning_rate: float = 5e-5
     n_steps: int = 250  # 16 worlds x 250 = RLlib's train_batch_size of 4,000
     batch_size: int = 128
@@ -269,6 +280,12 @@ class RLlibPPOAgent(RLlibAgent):
     vf_clip: float = 10.0
     # RLlib's default: the value head sits on the policy's hidden layers (SB3: two networks).
     vf_share_layers: bool = True
+    # SB3's initialisation (orthogonal: gain sqrt 2 for hidden layers, 0.01 for the policy's
+    # logits, 1 for the value; zero biases) and Adam epsilon, neither of which RLlib's config
+    # can set (its PPO heads take no initialiser): applied to the built learner's module and
+    # optimiser (``_after_build``), then synced to the env runner. False / 1e-8: RLlib's own.
+    orthogonal_init: bool = False
+    adam_eps: float = 1e-8
     net_arch: tuple[int, ...] = (256, 256)
     n_envs: int = 16
 
@@ -289,6 +306,25 @@ class RLlibPPOAgent(RLlibAgent):
     def _values(self, obs):
         return self.module.forward_inference({"obs": obs})["action_dist_inputs"]
 
+    def _after_build(self, algo) -> None:
+        import torch
+
+        learner = algo.learner_group._learner  # num_learners=0: the one local learner
+        if self.orthogonal_init:
+            module = learner.module["default_policy"]
+            with torch.no_grad():
+                for name, layer in module.named_modules():
+                    if isinstance(layer, torch.nn.Linear):
+                        gain = (0.01 if name.startswith("pi.") else
+                                1.0 if name.startswith("vf.") else 2 ** 0.5)
+                        torch.nn.init.orthogonal_(layer.weight, gain=gain)
+                        torch.nn.init.zeros_(layer.bias)
+            algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group,
+                                               inference_only=True)
+        for _, optimizer in learner.get_optimizers_for_module("default_policy"):
+            for group in optimizer.param_groups:
+                group["eps"] = self.adam_eps
+
     def sample_actions(self, states, rng):
         return sample_from_logits(self.action_values(states), rng)
 
@@ -299,14 +335,21 @@ class RLlibDQNAgent(RLlibAgent):
     sampled step; 0: RLlib's native ratio, one batch per iteration); ``learning_starts`` and
     ``target_update_interval`` in environment steps; epsilon falls linearly from 1 to
     ``exploration_final_eps`` over ``exploration_fraction`` of the budget (RLlib's default
-    schedule: over its first 10,000 steps)."""
+    schedule: over its first 10,000 steps). ``train_freq``: the vector steps each sample of
+    the env runner takes before the learner's updates (RLlib's ``rollout_fragment_length``;
+    0: RLlib's ``"auto"``, which is one for DQN). RLlib's runner counts only steps that are not
+    resets, so under next-step autoreset a one-step sample runs a second vector step whenever
+    a world has just finished an episode: on the thesis world, where episodes are short, it
+    sampled 48.7 steps per 32-world sample, and ``replay_ratio`` 8 trained 5.25 samples per
+    step, not 8 (docs/agents.md). Longer fragments dilute that overshoot."""
 
     name = "rllib-dqn"
     constraints = {**RLlibAgent.constraints, "buffer_size": Int(1), "learning_starts": Int(0),
                    "batch_size": Int(1), "target_update_interval": Int(1),
                    "replay_ratio": Real(0.0), "exploration_fraction": Real(0.0, 1.0),
                    "exploration_final_eps": Real(0.0, 1.0), "double_dqn": BOOL,
-                   "dueling": BOOL, "prioritized": BOOL, "exploration_steps": Int(1)}
+                   "dueling": BOOL, "prioritized": BOOL, "exploration_steps": Int(1),
+                   "train_freq": Int(0)}
     learning_rate: float = 5e-4
     buffer_size: int = 50_000
     learning_starts: int = 1_000
@@ -319,6 +362,7 @@ class RLlibDQNAgent(RLlibAgent):
     double_dqn: bool = True
     dueling: bool = True
     prioritized: bool = True
+    train_freq: int = 0
     activation: str = "relu"
     n_envs: int = 32
 
@@ -344,7 +388,8 @@ class RLlibDQNAgent(RLlibAgent):
             target_network_update_freq=self.target_update_interval,
             training_intensity=self.replay_ratio or None, double_q=self.double_dqn,
             dueling=self.dueling,
-            epsilon=[(0, 1.0), (max(span, 1), self.exploration_final_eps)])
+            epsilon=[(0, 1.0), (max(span, 1), self.exploration_final_eps)]).env_runners(
+                rollout_fragment_length=self.train_freq or "auto")
 
     def _values(self, obs):
         return self.module.compute_q_values({"obs": obs})["qf_preds"]

@@ -76,6 +76,41 @@ def test_agent_all_skips_an_agent_that_is_not_installed_and_says_so(capsys):
 
 
 @needs_rllib
+def test_dqn_replays_what_it_is_asked_to_only_with_longer_fragments():
+    """RLlib's runner counts only non-reset steps, so a one-step fragment (its "auto") often
+    samples two vector steps where a world has just finished: the replay ratio falls short."""
+    ratios = {}
+    for freq in (0, 16):
+        a = make_agent("rllib-dqn", CHECK_WORLD, seed=0, n_envs=4, batch_size=32,
+                       learning_starts=0, replay_ratio=8.0, train_freq=freq)
+        a.learn(1_500)
+        ratios[freq] = a.replayed_samples_ / a.trained_steps_
+    assert ratios[16] >= 7.0 > ratios[0], ratios
+
+
+@needs_rllib
+def test_ppo_starts_from_sb3_s_orthogonal_initialisation_when_asked():
+    import torch
+
+    def rows_gram(agent, prefix):
+        layer = dict(agent.module.named_modules())[prefix]
+        return (layer.weight @ layer.weight.T).detach(), layer.bias.detach()
+
+    # A learning rate of 1e-12 leaves the weights where the learner started them.
+    a = make_agent("rllib-ppo", CHECK_WORLD, seed=0, learning_rate=1e-12, orthogonal_init=True,
+                   adam_eps=1e-5, vf_share_layers=False, **SMALL["rllib-ppo"])
+    a.learn(200)
+    for prefix, gain in (("pi.net.mlp.0", 0.01), ("vf.net.mlp.0", 1.0),
+                         ("encoder.actor_encoder.net.mlp.2", 2 ** 0.5)):
+        gram, bias = rows_gram(a, prefix)
+        assert torch.allclose(gram, gain ** 2 * torch.eye(len(gram)), atol=1e-4), prefix
+        assert torch.allclose(bias, torch.zeros_like(bias), atol=1e-6), prefix
+    b = make_agent("rllib-ppo", CHECK_WORLD, seed=0, vf_share_layers=False)
+    gram, _ = rows_gram(b, "pi.net.mlp.0")  # RLlib's own initialisation is not orthogonal
+    assert not torch.allclose(gram, 0.01 ** 2 * torch.eye(len(gram)), atol=1e-4)
+
+
+@needs_rllib
 def test_a_rescue_reward_of_its_own_is_the_reward_its_env_runners_play():
     agent = make_agent("rllib-ppo", CHECK_WORLD, rescue_reward=40.0, **SMALL["rllib-ppo"])
     assert agent._config().env_config["env"]["reward_rescue"] == 40.0
