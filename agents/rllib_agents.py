@@ -56,7 +56,7 @@ SB3_MATCHED = {
     "rllib-ppo": {"learning_rate": 3e-4, "n_steps": 128, "batch_size": 256, "n_epochs": 4,
                   "gae_lambda": 0.95, "ent_coef": 0.01, "clip_epsilon": 0.2,
                   "vf_coef": 0.5, "kl_coef": 0.0, "vf_clip": 1e9, "max_grad_norm": 0.5,
-                  "vf_share_layers": False},
+                  "vf_share_layers": False, "orthogonal_init": True, "adam_eps": 1e-5},
     "rllib-dqn": {"learning_rate": 5e-4, "buffer_size": 200_000, "batch_size": 256,
                   "learning_starts": 10_000, "target_update_interval": 8_000,
                   "replay_ratio": 8.0, "exploration_fraction": 0.2, "double_dqn": False,
