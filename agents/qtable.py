@@ -38,7 +38,7 @@ from dzenv.features import (
 )
 from dzenv.keys import key_space_size, pack_key, pack_keys
 from dzenv.plumbing.files import atomic_path
-from dzenv.plumbing.params import AutoOr, Names, OneOf, check_int, declared
+from dzenv.plumbing.params import AutoOr, Names, OneOf, Real, check_int, declared
 from dzenv.vocabularies import vocabulary
 
 FAITHFUL_MODES = ("auto", True, False)
@@ -103,7 +103,8 @@ class QTableAgent(Agent):
     constraints = {"view": OneOf(*VIEWS), "key_features": AutoOr(Names(KEY_NAMES),
                                                                   ("auto",) + KEY_VOCABULARIES),
                    "faithful": OneOf(*FAITHFUL_MODES),
-                   "zero_rows": OneOf(True, False), **rate_constraints(none_ok=True)}
+                   "zero_rows": OneOf(True, False), "lam": Real(0.0, 1.0),
+                   **rate_constraints(none_ok=True)}
     view: str = "auto"
     # The feature view's key: these features only ("auto": KEY_FEATURES; None: all ten).
     key_features: str | tuple[str, ...] | None = "auto"
@@ -117,6 +118,10 @@ class QTableAgent(Agent):
     epsilon_min: float | None = None
     alpha_decay: float | None = None
     alpha_min: float | None = None
+    # 0: one-step Q-learning. Above 0 (feature view): each episode's steps are updated at its
+    # end towards Peng's lambda-return, which bootstraps less from the next row's value, an
+    # average over the states a feature code merges (agents.qtable_fast._lambda_updates).
+    lam: float = 0.0
 
     def _validate(self) -> None:
         super()._validate()
@@ -132,6 +137,9 @@ class QTableAgent(Agent):
             raise ValueError("view 'state' keys the packed grid, cell and battery, which cannot "
                              "hold survivor deadlines; use view 'features' (with the "
                              "deadline-aware concepts, e.g. key_features=['urgent_path', ...])")
+        if self.lam > 0 and (self.is_faithful or cfg.max_steps is None):
+            raise ValueError(f"lam {self.lam} needs the unfaithful learner and a step limit "
+                             "(the episode's steps wait for its end); use lam=0 here")
         if self.zero_rows and not self.is_faithful:
             raise ValueError("zero_rows applies to the thesis-faithful mode only "
                              "(faithful=True, or 'auto' under rules='thesis')")
@@ -277,6 +285,7 @@ class QTableAgent(Agent):
             key_view=_VIEW_CODES[self.key_view], n_battery=int(self.n_battery),
             radix=self.radix,
             faithful=bool(self.is_faithful), zero_rows=bool(self.zero_rows),
+            lam=float(self.lam),
             **{k: rates[k] for k in ("alpha", "gamma", "epsilon_decay", "epsilon_min",
                                      "alpha_decay", "alpha_min")})
         out = (np.empty(budget), np.empty(budget, np.int64), np.empty(budget, np.int64),

@@ -57,8 +57,11 @@ VIEW_STATE, VIEW_FEATURES = 0, 1
 
 # The learner's constants (epsilon and alpha travel apart, in ``Rates``: they decay).
 # ``radix``: the feature code's weights (``dzenv.features.feature_radix``; feature view only).
+# ``lam``: 0 for one-step Q-learning, updated at every step; above 0 the episode's steps are
+# updated at its end, backwards, towards Peng's lambda-return (see ``_lambda_updates``).
 Learner = namedtuple("Learner", "key_view n_battery radix faithful zero_rows alpha gamma "
-                                "epsilon_decay epsilon_min alpha_decay alpha_min")
+                                "epsilon_decay epsilon_min alpha_decay alpha_min lam",
+                     defaults=(0.0,))
 # The hash table (see above); ``train`` returns a new one.
 Table = namedtuple("Table", "slots keys vals count shift")
 # One row per episode: return, survivors rescued, steps, battery ran out.
@@ -163,20 +166,39 @@ def _state_key(world, learner, grid_code, row, col, battery, grid, steps, deadli
 
 # ``_run``'s in-flight episode, kept in int64 arrays while the table grows: these slots, and
 # the episode kernel's counters (``dzenv.episode``) in ``ep``.
-_EP, _ACTIVE, _GRID_CODE, _KEY, _IDX = range(5)
+_EP, _ACTIVE, _GRID_CODE, _KEY, _IDX, _LEN = range(6)
 _DONE, _GROW = 0, 1
 # A step inserts at most two rows (the updated one, and with ``zero_rows`` the acted-on one).
 _PER_STEP = 2
 
 
 @njit(cache=True)
+def _lambda_updates(vals, learner, alpha, moves, rewards, n, last_idx, terminated):
+    """Update the episode's ``n`` steps (``moves``: their rows and actions), last first,
+    towards Peng's lambda-return G_t = r_t + gamma ((1 - lam) max Q(s_t+1) + lam G_t+1): it
+    bootstraps from the next state's greedy value as one-step Q-learning does and from the rest
+    of the episode as Monte Carlo does. A key that merges states (the feature view) makes the
+    next row's value an average over states the agent may not be in; the longer return leans
+    on it less. ``last_idx``: the row after the last step (-1 when absent)."""
+    gamma, lam = learner.gamma, learner.lam
+    nxt = 0.0 if terminated else _max4(vals, last_idx)
+    g = nxt
+    for t in range(n - 1, -1, -1):
+        idx, action = moves[0, t], moves[1, t]
+        g = rewards[t] + gamma * ((1.0 - lam) * nxt + lam * g)
+        vals[idx, action] += alpha * (g - vals[idx, action])
+        nxt = _max4(vals, idx)
+
+
+@njit(cache=True)
 def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, rates, grid,
-         curve, trace):
+         curve, trace, moves, rewards):
     """The training loop proper. It never replaces an array: when the table could fill up
     within the next step it saves the episode in flight to ``episode`` and returns ``_GROW``,
     and ``train`` makes room (see ``_grown_slots``) and calls it again, so the loop itself
     holds no growth code. ``meta`` is ``[count, shift]``, ``rates`` ``[epsilon, alpha, the
-    episode's return so far]``.
+    episode's return so far]``; ``moves`` and ``rewards`` hold the episode's steps so far when
+    ``learner.lam`` defers its updates to its end.
     """
     n_cols = grid.shape[1]
     count, shift = meta[0], meta[1]
@@ -187,13 +209,14 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
     n_done = episode[_EP]
     # A call per step costs a third of the loop's time (measured): make it only when recording.
     tracing = trace.actions.size > 0
+    deferred = learner.lam > 0.0 and not faithful
     while n_done < n_episodes:
         if episode[_ACTIVE]:
             grid_code, key, idx = episode[_GRID_CODE], episode[_KEY], episode[_IDX]
-            total = rates[2]
+            total, n_moves = rates[2], episode[_LEN]
         else:
             reset_episode(world, rng, grid, ep)
-            total = 0.0
+            total, n_moves = 0.0, 0
             # The grid's part of the packed key (``dzenv.keys.pack_key``), kept up to date as
             # survivors are rescued instead of re-packing every cell at every step.
             grid_code = pack_key(grid, 0, 0, 0, 1) // grid.size
@@ -204,6 +227,7 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
             if count + _PER_STEP > limit:
                 episode[_EP], episode[_ACTIVE] = n_done, 1
                 episode[_GRID_CODE], episode[_KEY], episode[_IDX] = grid_code, key, idx
+                episode[_LEN] = n_moves
                 meta[0] = count
                 rates[0], rates[1], rates[2] = epsilon, alpha, total
                 return _GROW
@@ -233,6 +257,14 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
                     count += 1
                 target = reward if terminated else reward + gamma * _max4(vals, idx2)
                 vals[idx2, action] += alpha * (target - vals[idx2, action])
+            elif deferred:
+                if idx < 0:
+                    idx = _insert(slots, keys, vals, count, shift, key)
+                    count += 1
+                moves[0, n_moves], moves[1, n_moves] = idx, action
+                rewards[n_moves] = reward
+                n_moves += 1
+                idx2 = find(slots, keys, key2, shift)
             else:
                 idx2 = -1
                 boot = 0.0
@@ -247,6 +279,9 @@ def _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, 
                 vals[idx, action] += alpha * (reward + gamma * boot - vals[idx, action])
             key, idx = key2, idx2
             if terminated or truncated:
+                if deferred:
+                    _lambda_updates(vals, learner, alpha, moves, rewards, n_moves, idx2,
+                                    terminated)
                 break
         episode[_ACTIVE] = 0
         curve.returns[n_done] = total
@@ -285,12 +320,15 @@ def train(rng, n_episodes, world, learner, table, curve, rates, trace=None):
     trace = make_trace(0) if trace is None else trace
     slots, keys, vals, count, shift = table
     meta = np.array([count, shift], dtype=np.int64)
-    episode = np.zeros(5, dtype=np.int64)
+    episode = np.zeros(6, dtype=np.int64)
+    # Room for one episode's steps when updates wait for its end (a step limit bounds it).
+    room = world.step_limit if learner.lam > 0.0 else 0
+    moves, rewards = np.zeros((2, room), np.int64), np.zeros(room)
     ep = np.zeros(ep_length(*world.fixed_grid.shape), dtype=np.int64)
     state = np.array([rates.epsilon, rates.alpha, 0.0])
     grid = np.empty_like(world.fixed_grid)
     while _run(rng, n_episodes, world, learner, slots, keys, vals, meta, episode, ep, state,
-               grid, curve, trace) == _GROW:
+               grid, curve, trace, moves, rewards) == _GROW:
         count = int(meta[0])
         if count + _PER_STEP > keys.size:
             size = max(2 * keys.size, count + _PER_STEP, 16)

@@ -42,7 +42,7 @@ def train_reference(env_config: EnvConfig, n_episodes: int, seed: int = 0, *,
                     epsilon_decay: float = 1.0, epsilon_min: float = 0.0,
                     faithful: bool = False, rng: np.random.Generator | None = None,
                     view: str = "state", alpha_decay: float = 1.0, alpha_min: float = 0.0,
-                    key_features="auto"):
+                    key_features="auto", lam: float = 0.0):
     """Returns ``(q, curve)``: ``q`` maps keys (``view`` "state": packed keys of
     ``dzenv.keys``, without battery when ``faithful``; "features": feature codes over
     ``key_features``, as ``QTableAgent``'s: "auto" its ``KEY_FEATURES``, None all) to float64[4]
@@ -59,7 +59,7 @@ def train_reference(env_config: EnvConfig, n_episodes: int, seed: int = 0, *,
         env, n_episodes, np.random.default_rng(seed) if rng is None else rng, alpha=alpha,
         gamma=gamma, epsilon=epsilon, epsilon_decay=epsilon_decay, epsilon_min=epsilon_min,
         post_step_update=faithful, episode_info=_dz_columns, alpha_decay=alpha_decay,
-        alpha_min=alpha_min)
+        alpha_min=alpha_min, lam=lam)
     curve = pd.DataFrame([(ep, ret, resc, steps, out) for ep, ret, steps, _, resc, out in rows],
                          columns=list(CURVE_COLUMNS))
     return q, curve

@@ -60,7 +60,7 @@ def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha
                gamma: float, epsilon: float, epsilon_decay: float = 1.0,
                epsilon_min: float = 0.0, q: dict | None = None, post_step_update: bool = False,
                episode_info: Callable[[dict, dict], tuple] | None = None,
-               alpha_decay: float = 1.0, alpha_min: float = 0.0):
+               alpha_decay: float = 1.0, alpha_min: float = 0.0, lam: float = 0.0):
     """Train for ``n_episodes``; returns ``(q, rows, epsilon)``.
 
     ``alpha`` decays like epsilon, once per episode: ``max(alpha_min, alpha * alpha_decay)``.
@@ -68,6 +68,10 @@ def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha
     ``post_step_update`` updates the row of the state *after* the step (bootstrapping from it
     too), as the thesis's listing does. ``episode_info(first_info, last_info)`` gives extra
     curve columns per episode. ``rows``: ``(episode, return, steps, terminated, *extra)``.
+
+    ``lam`` > 0 waits for the episode's end and then updates its steps, last first, towards
+    Peng's lambda-return ``G_t = r_t + gamma ((1 - lam) max Q(s_t+1) + lam G_t+1)``, the
+    next state's greedy value read after its own update (``agents.qtable_fast``'s rule).
     """
     n_actions = int(env.action_space.n)
     env.unwrapped.np_random = rng
@@ -77,6 +81,7 @@ def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha
         obs, first = env.reset()
         s = int(obs)
         total, steps = 0.0, 0
+        played = []  # (state, action, reward) while lam defers the updates
         while True:
             if rng.random() < epsilon:
                 action = int(rng.integers(0, n_actions))
@@ -87,7 +92,9 @@ def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha
             s2 = int(obs)
             total += reward
             steps += 1
-            if post_step_update:
+            if lam > 0 and not post_step_update:
+                played.append((s, action, reward))
+            elif post_step_update:
                 row = q.get(s2)
                 if row is None:
                     row = q[s2] = np.zeros(n_actions)
@@ -106,6 +113,15 @@ def q_learning(env: gym.Env, n_episodes: int, rng: np.random.Generator, *, alpha
             s = s2
             if terminated or truncated:
                 break
+        if played:
+            last = None if terminated else q.get(s)
+            nxt = 0.0 if last is None else last.max()
+            g = nxt
+            for state, action, reward in reversed(played):
+                g = reward + gamma * ((1.0 - lam) * nxt + lam * g)
+                row = q.setdefault(state, np.zeros(n_actions))
+                row[action] += alpha * (g - row[action])
+                nxt = row.max()
         extra = episode_info(first, info) if episode_info else ()
         rows.append((episode, total, steps, bool(terminated), *extra))
         epsilon = max(epsilon_min, epsilon * epsilon_decay)

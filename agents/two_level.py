@@ -86,6 +86,10 @@ class TwoLevelAgent(QTableAgent, RERThresholds):
             raise ValueError("two-level keys its table on the rules' vocabulary "
                              f"({', '.join(FEATURE_NAMES)}); key_features names a concept "
                              "(dzenv.concepts), which qtable alone supports")
+        if self.lam > 0:
+            # Its loop updates each step as it goes: the rules' TD test reads those values.
+            raise ValueError(f"lam {self.lam}: two-level learns by one-step Q-learning only; "
+                             "lam > 0 is qtable's alone (use lam=0)")
 
     def learn(self, budget: int, progress: bool = False,
               trace: Trace | None = None) -> pd.DataFrame:

@@ -60,6 +60,39 @@ def test_fast_and_reference_agree_on_the_feature_view(rules, key_features):
     pd.testing.assert_frame_equal(curve, ref_curve, check_dtype=False)
 
 
+@pytest.mark.parametrize("view, key_features", [("state", "auto"), ("features", SUBSET)])
+@pytest.mark.parametrize("lam", [0.6, 1.0])
+def test_fast_and_reference_agree_on_lambda_returns(view, key_features, lam):
+    # A step limit of 30 truncates many episodes, so the bootstrap at truncation is checked.
+    cfg = EnvConfig(max_steps=30)
+    rates = dict(alpha=0.3, gamma=0.95, epsilon=0.3, epsilon_decay=0.995, epsilon_min=0.05,
+                 alpha_decay=0.99, alpha_min=0.02)
+    agent = QTableAgent(cfg, seed=3, view=view, key_features=key_features, lam=lam, **rates)
+    curve = agent.learn(300)
+    q, ref_curve = train_reference(cfg, 300, seed=3, view=view, key_features=key_features,
+                                   lam=lam, **rates)
+    assert curve["steps"].eq(30).any() and curve["steps"].lt(30).any()
+    assert_same_table(agent, q)
+    pd.testing.assert_frame_equal(curve, ref_curve, check_dtype=False)
+    # A different learner: the one-step table from the same seed differs.
+    one_step, _ = train_reference(cfg, 300, seed=3, view=view, key_features=key_features,
+                                  **rates)
+    assert any(not np.allclose(one_step.get(k, 0.0), v) for k, v in q.items())
+
+
+def test_lambda_returns_survive_the_table_growing_mid_episode():
+    # The table starts at 16 rows, so it grows (and the loop returns to make room) mid-episode
+    # many times; learning in one call or in two must give the same table.
+    cfg = EnvConfig(max_steps=40)
+    whole = QTableAgent(cfg, seed=5, view="state", lam=0.8)
+    whole.learn(200)
+    parts = QTableAgent(cfg, seed=5, view="state", lam=0.8)
+    parts.learn(70)
+    parts.learn(130)
+    assert whole.n_states > 1000
+    assert_same_table(parts, whole.q_table_dict())
+
+
 @pytest.mark.parametrize("view", ["state", "features"])
 def test_agree_on_fixed_layout_with_epsilon_decay(view):
     cfg = EnvConfig(layout=SMALL_MAP, max_battery=8, max_steps=20)
@@ -167,6 +200,7 @@ def test_set_q_table_and_lookups():
     ({"view": "features", "faithful": True}, "view 'features'"),
     ({"zero_rows": True}, "zero_rows applies"), ({"zero_rows": 1}, "zero_rows must be"),
     ({"alpha_decay": 2.0}, "alpha_decay"),
+    ({"lam": 1.5}, "lam"), ({"lam": 0.5, "faithful": True}, "lam 0.5 needs the unfaithful"),
 ])
 def test_bad_parameters_name_the_value(params, match):
     with pytest.raises(ValueError, match=match):

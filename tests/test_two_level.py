@@ -84,6 +84,8 @@ def test_parameters_are_flat_and_checked_at_construction():
         two_level(TINY, t_gen=1.0, t_shrink=2.0)
     with pytest.raises(ValueError, match="budget"):
         two_level(TINY).learn(-1)
+    with pytest.raises(ValueError, match="lam 0.3: two-level learns by one-step"):
+        two_level(TINY, lam=0.3)
     names = set(TwoLevelAgent.param_names())
     assert {"mode", "p_rules", "temperature", "w_bottom", "w_rules", "t_gen"} <= names
     # The bottom level's parameters are the plain table's, one discount for both levels.
