@@ -321,7 +321,10 @@ def train(rng, n_episodes, world, learner, table, curve, rates, trace=None):
     slots, keys, vals, count, shift = table
     meta = np.array([count, shift], dtype=np.int64)
     episode = np.zeros(6, dtype=np.int64)
-    # Room for one episode's steps when updates wait for its end (a step limit bounds it).
+    # Room for one episode's steps when updates wait for its end (a step limit bounds it; the
+    # compiled loop checks no bounds, so an unbounded episode must not get here).
+    if learner.lam > 0.0 and world.step_limit <= 0:
+        raise ValueError(f"lam {learner.lam} needs a step limit; the world has none")
     room = world.step_limit if learner.lam > 0.0 else 0
     moves, rewards = np.zeros((2, room), np.int64), np.zeros(room)
     ep = np.zeros(ep_length(*world.fixed_grid.shape), dtype=np.int64)

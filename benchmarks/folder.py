@@ -105,6 +105,18 @@ def left_local(folder: Path, rel: str) -> bool:
                                                   and folder.parent.name == "rer")
 
 
+def matches_manifest(folder: Path, rel: str) -> bool:
+    """Whether ``folder/rel`` is the very file its finished folder's manifest lists: a file
+    left local (``left_local``) outlives a ``git checkout`` of the folder around it, and may
+    then belong to another run."""
+    try:
+        want = json.loads((folder / MANIFEST).read_text())["files"][rel]
+        path = folder / rel
+        return path.stat().st_size == want["size"] and _sha256(path) == want["sha256"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
 def folder_problem(folder: Path) -> str | None:
     """None if ``folder`` matches its manifest, else what is wrong, in a few words. A file
     that is present must match; one that is absent is damage unless it is ``left_local``."""

@@ -15,7 +15,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from benchmarks.folder import Cell, agent_relpath  # noqa: E402
+from benchmarks.folder import Cell, agent_relpath, matches_manifest  # noqa: E402
 from benchmarks.stats import MIN_SEEDS_FOR_CI, bootstrap_band  # noqa: E402
 from dzenv.plumbing.files import atomic_path, save_figure  # noqa: E402
 
@@ -75,12 +75,14 @@ SMOOTHED_DIR = "curves"
 
 def smoothed_curve(out: Path, preset: str, agent: str, seed: int):
     """``(episodes, moving mean of the return)`` of one trained agent: from its raw
-    ``curve.csv`` where the folder holds it (and then saved under ``plots/curves/``), else from
-    the saved smoothed copy; None without either (or when damaged)."""
+    ``curve.csv`` where the folder holds the one its manifest lists (and then saved under
+    ``plots/curves/``), else from the saved smoothed copy; None without either (or when
+    damaged). A raw curve that differs from the manifest is another run's, left behind."""
     saved = out / "plots" / SMOOTHED_DIR / f"{preset}_{agent}_seed{seed}.csv"
-    raw = out / agent_relpath(preset, agent, seed) / "curve.csv"
+    folder = out / agent_relpath(preset, agent, seed)
+    raw = folder / "curve.csv"
     try:
-        if raw.is_file():
+        if raw.is_file() and matches_manifest(folder, "curve.csv"):
             curve = pd.read_csv(raw)
             if curve.empty or "return" not in curve:
                 return None

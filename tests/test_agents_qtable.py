@@ -80,6 +80,11 @@ def test_fast_and_reference_agree_on_lambda_returns(view, key_features, lam):
     assert any(not np.allclose(one_step.get(k, 0.0), v) for k, v in q.items())
 
 
+def test_lambda_returns_need_a_step_limit():
+    with pytest.raises(ValueError, match="lam 0.5 needs the unfaithful learner and a step limit"):
+        QTableAgent(EnvConfig(max_steps=None), lam=0.5)
+
+
 def test_lambda_returns_survive_the_table_growing_mid_episode():
     # The table starts at 16 rows, so it grows (and the loop returns to make room) mid-episode
     # many times; learning in one call or in two must give the same table.

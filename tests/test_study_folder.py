@@ -497,12 +497,13 @@ def test_learning_curves_survive_a_machine_without_the_raw_curves(tmp_path):
     import pandas as pd
 
     from benchmarks import plots
-    from benchmarks.folder import Cell
+    from benchmarks.folder import Cell, write_manifest
 
     raw = tmp_path / "agents/tiny/qtable/seed0"
     raw.mkdir(parents=True)
     pd.DataFrame({"episode": range(500), "return": np.arange(500.0)}).to_csv(
         raw / "curve.csv", index=False)
+    write_manifest(raw)
     cells = [Cell("tiny", "qtable", "kmeans", 0)]
     first = plots.smoothed_curve(tmp_path, "tiny", "qtable", 0)
     saved = tmp_path / "plots/curves/tiny_qtable_seed0.csv"
@@ -510,6 +511,12 @@ def test_learning_curves_survive_a_machine_without_the_raw_curves(tmp_path):
     (raw / "curve.csv").unlink()  # the raw curves are not committed
     again = plots.smoothed_curve(tmp_path, "tiny", "qtable", 0)
     assert np.array_equal(first[0], again[0]) and np.allclose(first[1], again[1])
+    # Another run's raw curve left behind (git checkout keeps ignored files) is not drawn,
+    # and the published smoothed copy is not overwritten with it.
+    pd.DataFrame({"episode": range(500), "return": -np.arange(500.0)}).to_csv(
+        raw / "curve.csv", index=False)
+    stale = plots.smoothed_curve(tmp_path, "tiny", "qtable", 0)
+    assert np.allclose(stale[1], first[1])
     assert plots.learning_curves(tmp_path, cells, tmp_path / "l.png") is not None
     assert plots.smoothed_curve(tmp_path, "tiny", "qtable", 1) is None
 
