@@ -454,8 +454,9 @@ def test_plots_fit_and_keep_25_pairs_readable(tmp_path, monkeypatch):
     curve.mkdir(parents=True)
     pd.DataFrame({"episode": range(50), "return": np.arange(50.0)}).to_csv(
         curve / "curve.csv", index=False)
-    from benchmarks.folder import Cell
+    from benchmarks.folder import Cell, write_manifest
 
+    write_manifest(curve)  # a finished agent folder: its raw curve is drawn
     plots.learning_curves(tmp_path, [Cell("tiny", "qtable", "kmeans", 0)], tmp_path / "l.png")
     fig, layout = figures.pop()
     if layout:
