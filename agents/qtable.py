@@ -118,9 +118,10 @@ class QTableAgent(Agent):
     epsilon_min: float | None = None
     alpha_decay: float | None = None
     alpha_min: float | None = None
-    # 0: one-step Q-learning. Above 0 (feature view): each episode's steps are updated at its
-    # end towards Peng's lambda-return, which bootstraps less from the next row's value, an
-    # average over the states a feature code merges (agents.qtable_fast._lambda_updates).
+    # 0: one-step Q-learning. Above 0 (either view, not faithful): each episode's steps are
+    # updated at its end towards Peng's lambda-return, which bootstraps less from the next
+    # row's value, on the feature view an average over the states a code merges
+    # (agents.qtable_fast._lambda_updates).
     lam: float = 0.0
 
     def _validate(self) -> None:
