@@ -105,15 +105,24 @@ def left_local(folder: Path, rel: str) -> bool:
                                                   and folder.parent.name == "rer")
 
 
+def _listed_file_problem(path: Path, rel: str, want: dict) -> str | None:
+    """None if the file at ``path`` is the one a manifest lists as ``want``, else how not."""
+    size = path.stat().st_size
+    if size != want.get("size"):
+        return f"{rel} has {size} bytes, the manifest says {want.get('size')}"
+    if _sha256(path) != want.get("sha256"):
+        return f"{rel} differs from the manifest (sha256)"
+    return None
+
+
 def matches_manifest(folder: Path, rel: str) -> bool:
     """Whether ``folder/rel`` is the very file its finished folder's manifest lists: a file
     left local (``left_local``) outlives a ``git checkout`` of the folder around it, and may
     then belong to another run."""
     try:
         want = json.loads((folder / MANIFEST).read_text())["files"][rel]
-        path = folder / rel
-        return path.stat().st_size == want["size"] and _sha256(path) == want["sha256"]
-    except (OSError, ValueError, KeyError, TypeError):
+        return _listed_file_problem(folder / rel, rel, want) is None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return False
 
 
@@ -134,11 +143,9 @@ def folder_problem(folder: Path) -> str | None:
             if left_local(folder, rel) and not path.exists():
                 continue
             return f"{rel} is missing"
-        size = path.stat().st_size
-        if size != want.get("size"):
-            return f"{rel} has {size} bytes, the manifest says {want.get('size')}"
-        if _sha256(path) != want.get("sha256"):
-            return f"{rel} differs from the manifest (sha256)"
+        problem = _listed_file_problem(path, rel, want)
+        if problem:
+            return problem
     return None
 
 
