@@ -31,6 +31,9 @@ class Feature:
     # Computed by a search around obstacles (a planner), not read off the agent's surroundings:
     # a rule or key that follows it copies that search.
     planned: bool = False
+    # Values in increasing order (a count, a level): a tree splits it at a threshold, "at
+    # least this value", which one-hot columns would spell out one value at a time.
+    ordinal: bool = False
 
 
 FEATURES = (

@@ -15,6 +15,18 @@ perceived or planned.
 - ``window``: the deep agents' own input, read as cells: each cell of the 7x7 window centred on
   the agent (``wall`` off the grid; the four neighbours and the agent's cell keep their
   ``symbolic`` names), the battery level and the time left. Perceived.
+- ``perception-plus``: ``perception`` and what the agent sees farther off, still nothing
+  computed around obstacles: per direction, the survivors in that half of the grid
+  (``survivors_up``: the rows above the agent) and in that direction's quarter
+  (``survivors_cone_up``: cells at least as far up as they are to either side), the chargers
+  in that half, the free cells in a straight line (``run_up``) and what ends the line
+  (``sight_up``: wall, obstacle, survivor or charger); and the battery in eighths of a full
+  charge (``battery_eighths``). Counts stop at 3+. A deep agent sees the whole grid at
+  once, and a rule over neighbours and beacons alone cannot weigh several survivors
+  against each other.
+
+Counts, runs and the eighths are *ordinal*: a tree splits them at a threshold ("at least
+2"), so a rule reads ``survivors_up in {2, 3+}``.
 
 Where survivors have deadlines, no vocabulary yet perceives them (the concepts'
 ``urgent_path`` and ``timely_path`` plan with them).
@@ -29,6 +41,7 @@ import numpy as np
 
 from dzenv.concepts import CONCEPTS, KEY_NAMES, KEY_VOCABULARY, key_vector_batch
 from dzenv.features import CELL_LABELS, FEATURE_NAMES, FEATURES, WALL, Feature
+from dzenv.world import CHARGER, EMPTY, SURVIVOR
 
 DEFAULT_VOCABULARY = "symbolic"
 WINDOW_RADIUS = 3  # the egocentric view's default (agents.sb3's ``radius``)
@@ -68,16 +81,22 @@ class Vocabulary:
                                     dtype=np.int64)
 
     def one_hot(self, features: np.ndarray) -> np.ndarray:
-        """A 0/1 column per (feature, value), in feature order."""
-        sizes = self.sizes
-        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        out = np.zeros((len(features), int(sizes.sum())), dtype=np.float32)
-        out[np.arange(len(features))[:, None], offsets[None, :] + features] = 1.0
-        return out
+        """0/1 columns in feature order (``columns``): one per value of a categorical feature
+        (``feature = value``), one per threshold of an ordinal one (``feature >= value``,
+        values 1 and up)."""
+        features = np.asarray(features, dtype=np.int64)
+        cols = self.columns()
+        j = np.array([c[0] for c in cols], dtype=np.int64)
+        v = np.array([c[1] for c in cols], dtype=np.int64)
+        at_least = np.array([c[2] for c in cols], dtype=bool)
+        x = features[:, j] if len(features) else np.zeros((0, len(cols)), dtype=np.int64)
+        return np.where(at_least, x >= v, x == v).astype(np.float32)
 
-    def columns(self) -> tuple[tuple[int, int], ...]:
-        """``one_hot``'s columns as (feature index, value index)."""
-        return tuple((j, v) for j, f in enumerate(self.features) for v in range(len(f.values)))
+    def columns(self) -> tuple[tuple[int, int, bool], ...]:
+        """``one_hot``'s columns as (feature index, value index, ordinal): ``ordinal`` columns
+        read ``feature >= value``, the others ``feature = value``."""
+        return tuple((j, v, f.ordinal) for j, f in enumerate(self.features)
+                     for v in (range(1, len(f.values)) if f.ordinal else range(len(f.values))))
 
     def unique_rows(self, features: np.ndarray, extra: np.ndarray | None = None):
         """Distinct rows of ``features`` (with an ``extra`` int column in 0..3, a label, when
@@ -160,6 +179,63 @@ def _window(states, max_battery, step_limit):
     return np.column_stack([cells, level, time_left_levels(states.known_steps(), step_limit)])
 
 
+COUNT_LABELS = ("0", "1", "2", "3+")
+SIGHT_LABELS = ("wall", "obstacle", "survivor", "charger")  # the cell codes modulo 4
+EIGHTH_LABELS = tuple(f"{k}/8" for k in range(8))
+_DIRECTIONS = (("up", -1, 0), ("down", 1, 0), ("left", 0, -1), ("right", 0, 1))
+_PLUS_FEATURES = tuple(
+    [Feature(f"survivors_{d}", COUNT_LABELS, ordinal=True) for d, _, _ in _DIRECTIONS]
+    + [Feature(f"survivors_cone_{d}", COUNT_LABELS, ordinal=True) for d, _, _ in _DIRECTIONS]
+    + [Feature(f"chargers_{d}", COUNT_LABELS, ordinal=True) for d, _, _ in _DIRECTIONS]
+    + [Feature(f"run_{d}", COUNT_LABELS, ordinal=True) for d, _, _ in _DIRECTIONS]
+    + [Feature(f"sight_{d}", SIGHT_LABELS) for d, _, _ in _DIRECTIONS]
+    + [Feature("battery_eighths", EIGHTH_LABELS, ordinal=True)])
+
+
+def _lines(grids: np.ndarray, rows: np.ndarray, cols: np.ndarray):
+    """Per direction, the free cells in a straight line from the agent and the code of the
+    cell that ends it (``WALL`` past the border)."""
+    n, h, w = grids.shape
+    pad = max(h, w)
+    padded = np.pad(grids, ((0, 0), (pad, pad), (pad, pad)), constant_values=WALL)
+    runs = np.zeros((n, 4), dtype=np.int64)
+    ends = np.zeros((n, 4), dtype=np.int64)
+    idx = np.arange(n)
+    for a, (_, dr, dc) in enumerate(_DIRECTIONS):
+        open_ = np.ones(n, dtype=bool)
+        for k in range(1, pad + 1):  # every line meets the padding's wall by k = pad
+            cell = padded[idx, rows + pad + k * dr, cols + pad + k * dc].astype(np.int64)
+            stop = open_ & (cell != EMPTY)
+            ends[stop, a] = cell[stop]
+            open_ &= ~stop
+            runs[open_, a] += 1
+    return runs, ends
+
+
+def _perception_plus(states, max_battery, step_limit):
+    n, h, w = states.grids.shape
+    dr = np.arange(h)[None, :, None] - states.rows[:, None, None]
+    dc = np.arange(w)[None, None, :] - states.cols[:, None, None]
+    half = {"up": dr < 0, "down": dr > 0, "left": dc < 0, "right": dc > 0}
+    cone = {"up": -dr >= np.abs(dc), "down": dr >= np.abs(dc),
+            "left": -dc >= np.abs(dr), "right": dc >= np.abs(dr)}
+    survivors, chargers = states.grids == SURVIVOR, states.grids == CHARGER
+
+    def count(mask):
+        return np.minimum(mask.reshape(n, -1).sum(axis=1), len(COUNT_LABELS) - 1)
+
+    names = [d for d, _, _ in _DIRECTIONS]
+    runs, ends = _lines(states.grids, states.rows, states.cols)
+    battery = states.known_batteries(max_battery)
+    eighths = np.clip(8 * battery // max(int(max_battery), 1), 0, 7)
+    return np.column_stack(
+        [_perception(states, max_battery, step_limit)]
+        + [count(survivors & half[d]) for d in names]
+        + [count(survivors & half[d] & cone[d]) for d in names]
+        + [count(chargers & half[d]) for d in names]
+        + [np.minimum(runs, len(COUNT_LABELS) - 1), ends % 4, eighths])
+
+
 def _by_name(name: str) -> Feature:
     return next(f for f in KEY_VOCABULARY if f.name == name)
 
@@ -175,6 +251,9 @@ VOCABULARIES = {
                              + (_TIME_LEFT,), _perception),
     "concepts": Vocabulary("concepts", tuple(_by_name(n) for n in _CONCEPT_NAMES), _concepts),
     "window": Vocabulary("window", _WINDOW_FEATURES, _window),
+    "perception-plus": Vocabulary(
+        "perception-plus", tuple(FEATURES[i] for i in _PERCEIVED_SYMBOLIC) + (_TIME_LEFT,)
+        + _PLUS_FEATURES, _perception_plus),
 }
 
 

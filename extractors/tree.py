@@ -108,10 +108,12 @@ def leaf_predicates(tree: DecisionTreeClassifier, vocab: Vocabulary = SYMBOLIC
                           for j, f in enumerate(vocab.features) if len(allowed[j]) < sizes[j])
             out[node] = preds
             continue
-        j, v = columns[t.feature[node]]
-        # threshold 0.5 on a 0/1 column: left is "feature != value", right "feature = value".
-        left = allowed[:j] + (allowed[j] - {v},) + allowed[j + 1:]
-        right = allowed[:j] + (frozenset({v}),) + allowed[j + 1:]
+        j, v, ordinal = columns[t.feature[node]]
+        # threshold 0.5 on a 0/1 column: left is "feature != value" ("feature < value" for an
+        # ordinal feature), right "feature = value" ("feature >= value").
+        above = frozenset(range(v, sizes[j])) if ordinal else frozenset({v})
+        left = allowed[:j] + (allowed[j] - above,) + allowed[j + 1:]
+        right = allowed[:j] + (allowed[j] & above,) + allowed[j + 1:]
         stack.append((t.children_right[node], right))
         stack.append((t.children_left[node], left))
     return out
@@ -132,7 +134,8 @@ class TreeExtractor(Extractor):
     still measured against the greedy action); ``viper`` (False) with ``viper_iterations`` (5),
     ``viper_episodes`` (20 rollouts per iteration) and ``viper_eval_episodes`` (50 layouts, none
     of the rollouts', to pick the best iteration); ``vocabulary`` ("symbolic"; "perception",
-    "concepts" or "window", ``dzenv.vocabularies``): the features the rules may read."""
+    "concepts", "window" or "perception-plus", ``dzenv.vocabularies``): the features the rules
+    may read."""
 
     name = "tree"
     constraints = {

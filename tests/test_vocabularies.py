@@ -57,6 +57,7 @@ def held():
 def test_perception_plans_nothing_and_concepts_hold_every_planned_feature():
     assert vocabulary("perception").planned == ()
     assert vocabulary("window").planned == ()
+    assert vocabulary("perception-plus").planned == ()
     planned = {f.name for f in KEY_VOCABULARY if f.planned}
     assert set(vocabulary("concepts").planned) == planned
     assert set(vocabulary("symbolic").planned) == {"survivor_path", "charger_path"}
@@ -105,6 +106,46 @@ def test_the_window_reads_the_cells_around_the_agent(held):
         assert np.array_equal(rows[:, v.index(name)], sym[:, FEATURE_NAMES.index(name)])
 
 
+def test_perception_plus_counts_and_looks_along_lines():
+    from dzenv.batch import StateBatch
+
+    # The agent at row 1, column 1 (on an empty cell) of:
+    #   S . X .
+    #   . . . S
+    #   C . S .
+    #   . S . S
+    grid = np.array([[2, 0, 1, 0], [0, 0, 0, 2], [3, 0, 2, 0], [0, 2, 0, 2]], dtype=np.int8)
+    states = StateBatch(grid[None], np.array([1]), np.array([1]), np.array([11]),
+                        np.array([5]))
+    v = vocabulary("perception-plus")
+    row = dict(zip(v.names, v.compute(states, 20, 100)[0], strict=True))
+    label = {name: v.features[v.index(name)].values[row[name]] for name in v.names}
+    assert row["survivors_up"] == 1 and row["survivors_down"] == 3  # counts, capped at 3+
+    assert label["survivors_down"] == "3+" and row["survivors_left"] == 1
+    assert row["survivors_right"] == 3
+    # Quarters: (2,2) is as far down as right, so it counts for both; (0,0) for up and left.
+    assert (row["survivors_cone_up"], row["survivors_cone_down"]) == (1, 3)
+    assert (row["survivors_cone_left"], row["survivors_cone_right"]) == (1, 3)
+    assert (row["chargers_left"], row["chargers_down"], row["chargers_up"]) == (1, 1, 0)
+    # Lines: up and left one free cell then the border; right and down one, then a survivor.
+    assert (label["run_up"], label["sight_up"]) == ("1", "wall")
+    assert (label["run_right"], label["sight_right"]) == ("1", "survivor")
+    assert (label["run_down"], label["sight_down"]) == ("1", "survivor")
+    assert (label["run_left"], label["sight_left"]) == ("1", "wall")
+    assert label["battery_eighths"] == "4/8"  # 8 * 11 // 20
+
+
+def test_ordinal_columns_read_at_least_and_rules_keep_the_threshold():
+    v = vocabulary("perception-plus")
+    j = v.index("survivors_up")
+    cols = [(k, c) for k, c in enumerate(v.columns()) if c[0] == j]
+    assert [c[1] for _, c in cols] == [1, 2, 3] and all(c[2] for _, c in cols)
+    x = np.zeros((4, len(v.features)), dtype=np.int64)
+    x[:, j] = [0, 1, 2, 3]
+    hot = v.one_hot(x)[:, [k for k, _ in cols]]
+    assert hot.tolist() == [[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1]]
+
+
 def test_unique_rows_groups_alike_by_codes_and_by_rows():
     rng = np.random.default_rng(0)
     v = vocabulary("symbolic")
@@ -129,7 +170,7 @@ def test_a_rule_set_refuses_a_feature_its_vocabulary_lacks():
         RuleSet([], 4, 4, 20, vocabulary="seen")
 
 
-@pytest.mark.parametrize("name", ["perception", "concepts", "window"])
+@pytest.mark.parametrize("name", ["perception", "concepts", "window", "perception-plus"])
 def test_tree_rules_stay_in_their_vocabulary_and_decide_as_the_tree(exp, held, name):
     est = TreeExtractor(vocabulary=name, max_rules=16).fit(exp)
     rs = est.rules_
@@ -162,7 +203,8 @@ def test_files_without_a_vocabulary_read_the_symbolic_one(exp):
 
 
 def test_every_vocabulary_is_known_to_the_tree():
-    assert set(VOCABULARIES) == {"symbolic", "perception", "concepts", "window"}
+    assert set(VOCABULARIES) == {"symbolic", "perception", "concepts", "window",
+                                 "perception-plus"}
     with pytest.raises(ValueError, match="vocabulary"):
         TreeExtractor(vocabulary="windows")
 
