@@ -85,12 +85,18 @@ class Vocabulary:
         (``feature = value``), one per threshold of an ordinal one (``feature >= value``,
         values 1 and up)."""
         features = np.asarray(features, dtype=np.int64)
-        cols = self.columns()
-        j = np.array([c[0] for c in cols], dtype=np.int64)
-        v = np.array([c[1] for c in cols], dtype=np.int64)
-        at_least = np.array([c[2] for c in cols], dtype=bool)
-        x = features[:, j] if len(features) else np.zeros((0, len(cols)), dtype=np.int64)
-        return np.where(at_least, x >= v, x == v).astype(np.float32)
+        n = len(features)
+        out = np.zeros((n, len(self.columns())), dtype=np.float32)
+        at = 0
+        for j, f in enumerate(self.features):
+            if f.ordinal:
+                k = len(f.values) - 1
+                out[:, at:at + k] = features[:, j, None] >= np.arange(1, k + 1)
+                at += k
+            else:
+                out[np.arange(n), at + features[:, j]] = 1.0
+                at += len(f.values)
+        return out
 
     def columns(self) -> tuple[tuple[int, int, bool], ...]:
         """``one_hot``'s columns as (feature index, value index, ordinal): ``ordinal`` columns
