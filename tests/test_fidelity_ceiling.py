@@ -52,3 +52,7 @@ def test_bad_arguments_are_one_line_errors(tiny_study, capsys):
     with pytest.raises(SystemExit) as exc:
         main([str(tiny_study / "nope"), "--agents", "qtable"])
     assert exc.value.code == 2 and "does not exist" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main([str(tiny_study), "--agents", "qtable", "ppo", "--seeds", "0", "9"])
+    assert exc.value.code == 2
+    assert "has no cell of qtable seed 9, ppo seed 0, ppo seed 9" in capsys.readouterr().err

@@ -11,8 +11,9 @@ value, PPO's logit gap):
 
 Vocabularies (``dzenv.vocabularies``): ``symbolic`` (``survivor_path`` and ``charger_path``
 planned), ``perception`` (nothing planned), ``concepts`` (perception and every planned
-feature), ``window`` (the 7x7 cells around the agent, battery and time left). If the ceiling is
-below a goal, no rule set over that vocabulary reaches the goal.
+feature), ``window`` (the 7x7 cells around the agent, battery and time left),
+``perception-plus`` (perception and perceived counts and lines, ``--vocabularies`` names it). If
+the ceiling is below a goal, no rule set over that vocabulary reaches the goal.
 
 An unbounded tree is a weak learner of a neural teacher: it memorises feature rows and guesses
 on the rows it never saw. Two more held-out figures separate what the vocabulary lacks from
@@ -147,6 +148,10 @@ def main(argv=None) -> int:
         ap.error(f"--leaves must be at least 2, got {args.leaves}")
     if not args.study.is_dir():
         ap.error(f"study folder {args.study} does not exist")
+    missing = [f"{name} seed {seed}" for name in args.agents for seed in args.seeds
+               if not any(args.study.glob(f"cells/*/{name}/*/seed{seed}/config.json"))]
+    if missing:
+        ap.error(f"{args.study} has no cell of {', '.join(missing)}")
     rows = []
     for name in args.agents:
         for seed in args.seeds:
