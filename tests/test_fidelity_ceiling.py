@@ -22,14 +22,16 @@ def test_a_policy_of_the_features_meets_every_ceiling(tiny_study):
 
 
 def test_a_split_figure_is_its_parts_weighed_by_their_shares():
-    agree = np.array([True, False, True, True, False])
+    actions = np.array([0, 1, 2, 3, 0])
+    predicted = np.array([0, 2, 2, 3, 1])  # agrees on states 0, 2 and 3
     w = np.array([1.0, 2.0, 3.0, 0.5, 1.5])
     mask = np.array([True, True, False, False, True])
     share = w[~mask].sum() / w.sum()
-    assert _share(agree, w) == pytest.approx(
-        share * _share(agree, w, ~mask) + (1 - share) * _share(agree, w, mask))
-    assert _share(agree, w, mask) == pytest.approx(1.0 / 4.5)
-    assert math.isnan(_share(agree, w, np.zeros(5, dtype=bool)))
+    assert _share(predicted, actions, w) == pytest.approx(
+        share * _share(predicted, actions, w, ~mask)
+        + (1 - share) * _share(predicted, actions, w, mask))
+    assert _share(predicted, actions, w, mask) == pytest.approx(1.0 / 4.5)
+    assert math.isnan(_share(predicted, actions, w, np.zeros(5, dtype=bool)))
 
 
 def test_the_bounded_tree_splits_by_reachability(tiny_study):

@@ -44,34 +44,31 @@ DEFAULT_VOCABULARIES = ("symbolic", "perception", "concepts", "window")
 BOOSTING_ROUNDS = 100
 
 
-def _agreement(model, x_train, y_train, w_train, x_test, y_test) -> np.ndarray:
-    model.fit(x_train, y_train, sample_weight=w_train)
-    return model.predict(x_test) == y_test
+def _share(predicted: np.ndarray, actions: np.ndarray, w: np.ndarray,
+           mask: np.ndarray | None = None) -> float:
+    """Weighted agreement with the agent, on the states of ``mask`` (all by default)."""
+    from benchmarks.scripts.stability import agreement
+
+    mask = np.ones(len(actions), dtype=bool) if mask is None else mask
+    return agreement(predicted[mask], actions[mask], w[mask])
 
 
-def _share(agree: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None) -> float:
-    mask = np.ones(len(agree), dtype=bool) if mask is None else mask
-    total = w[mask].sum()
-    return float((w * agree)[mask].sum() / total) if total > 0 else float("nan")
-
-
-def held_out_tree(x_train, y_train, w_train, x_test, y_test,
-                  max_leaf_nodes: int | None = None) -> np.ndarray:
-    """Per held-out state, whether a tree fitted on the training rows agrees with the agent."""
+def held_out_tree(x_train, y_train, w_train, x_test) -> np.ndarray:
+    """An unbounded tree's actions on the held-out rows, fitted on the training rows."""
     from sklearn.tree import DecisionTreeClassifier
 
-    tree = DecisionTreeClassifier(max_leaf_nodes=max_leaf_nodes, random_state=0)
-    return _agreement(tree, x_train, y_train, w_train, x_test, y_test)
+    tree = DecisionTreeClassifier(random_state=0).fit(x_train, y_train, sample_weight=w_train)
+    return tree.predict(x_test)
 
 
-def held_out_boosted(codes_train, y_train, w_train, codes_test, y_test) -> np.ndarray:
+def held_out_boosted(codes_train, y_train, w_train, codes_test) -> np.ndarray:
     """The same for gradient-boosted trees over the features' value codes (categorical)."""
     from sklearn.ensemble import HistGradientBoostingClassifier
 
     model = HistGradientBoostingClassifier(
         max_iter=BOOSTING_ROUNDS, categorical_features=np.ones(codes_train.shape[1], dtype=bool),
         early_stopping=False, random_state=0)
-    return _agreement(model, codes_train, y_train, w_train, codes_test, y_test)
+    return model.fit(codes_train, y_train, sample_weight=w_train).predict(codes_test)
 
 
 def measure(study: Path, agent_name: str, seed: int, vocabularies, episodes: int | None,
@@ -79,7 +76,7 @@ def measure(study: Path, agent_name: str, seed: int, vocabularies, episodes: int
     from benchmarks.play import load_context
     from dzenv.vocabularies import vocabulary
     from extractors.experience import collect_experience
-    from extractors.tree import state_weights
+    from extractors.tree import TreeExtractor, state_weights
     from extractors.validator import in_sample_bound
 
     cell = next(study.glob(f"cells/*/{agent_name}/*/seed{seed}/config.json"))
@@ -101,20 +98,22 @@ def measure(study: Path, agent_name: str, seed: int, vocabularies, episodes: int
         x_test = vocab.compute(states, cfg.max_battery, cfg.step_limit)
         x_train = vocab.compute(experience.states, cfg.max_battery, cfg.step_limit)
         fit = (experience.actions, w_train)
-        hot_train, hot_test = vocab.one_hot(x_train), vocab.one_hot(x_test)
-        small = held_out_tree(hot_train, *fit, hot_test, actions, max_leaf_nodes=leaves)
+        # The rule set the tree extractor itself writes at that budget, as the fronts score it.
+        small = TreeExtractor(max_rules=leaves, weighting=weighting,
+                              vocabulary=name).fit(experience).rules_.predict(states)
         row = {
             "agent": agent_name, "seed": seed, "vocabulary": name,
             "features": len(vocab.features), "planned": len(vocab.planned),
             "heldout_states": len(states), "training_states": len(experience.states),
             "training_episodes": exp_settings.get("n_episodes"), "weighting": weighting,
             "in_sample_bound": in_sample_bound(vocab.unique_rows(x_test)[2], actions, weights),
-            "held_out_tree": _share(held_out_tree(hot_train, *fit, hot_test, actions), weights),
-            "held_out_boosted": (_share(held_out_boosted(x_train, *fit, x_test, actions), weights)
+            "held_out_tree": _share(held_out_tree(vocab.one_hot(x_train), *fit,
+                                                  vocab.one_hot(x_test)), actions, weights),
+            "held_out_boosted": (_share(held_out_boosted(x_train, *fit, x_test), actions, weights)
                                  if boosted else float("nan")),
-            f"tree_{leaves}": _share(small, weights),
-            f"tree_{leaves}_reachable": _share(small, weights, reachable),
-            f"tree_{leaves}_unreachable": _share(small, weights, ~reachable),
+            f"tree_{leaves}": _share(small, actions, weights),
+            f"tree_{leaves}_reachable": _share(small, actions, weights, reachable),
+            f"tree_{leaves}_unreachable": _share(small, actions, weights, ~reachable),
             "unreachable_weight": float(weights[~reachable].sum() / weights.sum()),
         }
         rows.append(row)
