@@ -7,7 +7,9 @@ For each (agent, seed) trained in the study folder (``OUT/agents/<preset>/<agent
 the agent's experience is collected once, as the study did, and each extractor is fitted with
 ``max_rules=N`` for every size N, then scored by the study's ``RuleValidator`` on the very
 held-out states and episodes of the agent's own evaluation. One JSON row per (agent, extractor,
-seed, size) is written atomically under ``OUT/fronts/rows/``, so a rerun resumes. The summary
+seed, size) is written atomically under ``OUT/fronts/rows/``, so a rerun resumes; beside it
+the rule set itself (``rulesN.ruleset.json``, the format of a cell's ``rules.json``), for
+``benchmarks.play`` and ``benchmarks.scripts.stability --fronts``. The summary
 (``fronts.csv``: mean and bootstrap interval over seeds), the plots (per agent: weighted
 fidelity and the rule policy's rescue rate as a share of the agent's, against rules) and
 ``fronts.md`` (the smallest rule set reaching weighted fidelity 0.95 and rescue 0.90x the
@@ -51,6 +53,11 @@ def _row_path(out: Path, agent: str, extractor: str, seed: int, size: int) -> Pa
     return out / "rows" / agent / extractor / f"seed{seed}" / f"rules{size}.json"
 
 
+def ruleset_path(out: Path, agent: str, extractor: str, seed: int, size: int) -> Path:
+    """Where a front keeps the rule set of one row (rows written before it have none)."""
+    return _row_path(out, agent, extractor, seed, size).with_suffix(".ruleset.json")
+
+
 def run_fronts(study: Path, preset: str, agents: list[str], extractors: list[str],
                sizes: list[int], seeds: list[int], overrides: list[str], out: Path,
                progress: bool = True) -> pd.DataFrame:
@@ -59,6 +66,7 @@ def run_fronts(study: Path, preset: str, agents: list[str], extractors: list[str
     from dzenv.config import EnvConfig
     from extractors import make_extractor
     from extractors.experience import collect_experience
+    from extractors.formats import write_rules_json
     from extractors.validator import RuleValidator
 
     config = resolve(preset, overrides, agents, extractors)
@@ -84,6 +92,9 @@ def run_fronts(study: Path, preset: str, agents: list[str], extractors: list[str
                 ruleset = make_extractor(ext, **params).fit(experience).rules_
                 seconds = time.perf_counter() - t0
                 rec = validator.score(ruleset, agent, experience, seconds)
+                # The rule set before its row: a row on disk means both are.
+                path.parent.mkdir(parents=True, exist_ok=True)
+                write_rules_json(ruleset, ruleset_path(out, agent_name, ext, seed, size))
                 row = {"agent": agent_name, "extractor": ext, "seed": seed, "max_rules": size,
                        "vocabulary": ruleset.vocabulary,
                        **{key: rec.get(key, float("nan")) for key in ROW_KEYS},
@@ -99,7 +110,8 @@ def run_fronts(study: Path, preset: str, agents: list[str], extractors: list[str
 
 
 def read_rows(out: Path) -> pd.DataFrame:
-    rows = [json.loads(p.read_text()) for p in sorted((out / "rows").rglob("rules*.json"))]
+    rows = [json.loads(p.read_text()) for p in sorted((out / "rows").rglob("rules*.json"))
+            if not p.name.endswith(".ruleset.json")]
     return pd.DataFrame(rows)
 
 

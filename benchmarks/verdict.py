@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -136,19 +136,33 @@ def planned_features(rules_json: Path) -> tuple[str, ...]:
 def _rule_words(rules_json: Path) -> tuple[tuple[str, ...], str | None]:
     """From one reading of a cell's rules.json: the planned features its rules read (() when
     unknown) and the vocabulary they are written in (files without one: ``symbolic``; None
-    when unreadable)."""
+    when unreadable). Where rules.json is not kept (RER's, megabytes, stays local), the
+    readable text beside it, which holds every rule, answers instead."""
     from dzenv.vocabularies import ALL_FEATURES, DEFAULT_VOCABULARY
 
+    planned = {name for name, f in ALL_FEATURES.items() if f.planned}
     doc = _rules_doc(rules_json)
     if doc is None:
-        return (), None
+        return _readable_words(rules_json.with_name("rules_readable.txt"), planned)
     vocabulary = str(doc.get("vocabulary", DEFAULT_VOCABULARY))
-    planned = {name for name, f in ALL_FEATURES.items() if f.planned}
     try:
         used = {p["feature"] for r in doc["rules"] for p in (r.get("predicates") or [])}
     except (KeyError, TypeError):
         return (), vocabulary
     return tuple(sorted(used & planned)), vocabulary
+
+
+def _readable_words(path: Path, planned: set[str]) -> tuple[tuple[str, ...], str | None]:
+    from extractors.formats import RuleFormatError, read_rule_file
+
+    if not path.is_file():
+        return (), None
+    try:
+        rules = read_rule_file(path)
+    except (RuleFormatError, OSError, ValueError):
+        return (), None
+    used = {p.feature for r in rules.rules if not r.is_exact for p in r.predicates}
+    return tuple(sorted(used & planned)), rules.vocabulary
 
 
 def _from_cells(comp: pd.DataFrame, summary: pd.DataFrame, agent: str, budget: int,
@@ -172,21 +186,36 @@ def _from_cells(comp: pd.DataFrame, summary: pd.DataFrame, agent: str, budget: i
                       planned, cell, vocabulary, float(best.get("fidelity_ceiling", math.nan)))
 
 
-def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int) -> RuleChoice | None:
+def _front_planned(out: Path, front: str, agent: str, extractor: str, size: int
+                   ) -> tuple[str, ...]:
+    """The planned features the lowest seed's kept rule set of a front row reads (() where
+    the front kept none: rows written before fronts kept their rule sets)."""
+    kept = sorted((out / front / "rows" / agent / extractor).glob(
+        f"seed*/rules{size}.ruleset.json"), key=lambda p: int(p.parent.name[4:]))
+    return _rule_words(kept[0])[0] if kept else ()
+
+
+def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int,
+                 out: Path | None = None) -> RuleChoice | None:
     found = []
     for name, frame in fronts.items():
         rows = frame[(frame.agent == agent) & (frame.max_rules <= budget)]
         for r in rows.dropna(subset=["fidelity_weighted"]).itertuples():
             vocab = getattr(r, "vocabulary", "symbolic")  # fronts before vocabularies
-            found.append(RuleChoice(budget, r.extractor, name, float(r.n_rules),
-                                    float(r.fidelity_weighted), float(r.valid_pct),
-                                    float(getattr(r, "valid_pct_reachable", math.nan)),
-                                    float(r.rules_rescue_rate),
-                                    vocabulary=vocab if isinstance(vocab, str) else None,
-                                    ceiling=float(getattr(r, "fidelity_ceiling", math.nan))))
+            found.append((RuleChoice(budget, r.extractor, name, float(r.n_rules),
+                                     float(r.fidelity_weighted), float(r.valid_pct),
+                                     float(getattr(r, "valid_pct_reachable", math.nan)),
+                                     float(r.rules_rescue_rate),
+                                     vocabulary=vocab if isinstance(vocab, str) else None,
+                                     ceiling=float(getattr(r, "fidelity_ceiling", math.nan))),
+                          int(r.max_rules)))
     if not found:
         return None
-    return max(found, key=lambda c: (c.fidelity_weighted, -c.n_rules))
+    best, size = max(found, key=lambda f: (f[0].fidelity_weighted, -f[0].n_rules))
+    if out is not None:
+        best = replace(best, planned=_front_planned(out, best.source, agent,
+                                                                best.extractor, size))
+    return best
 
 
 def read_fronts(out: Path) -> dict[str, pd.DataFrame]:
@@ -233,7 +262,7 @@ def study_verdict(summary: pd.DataFrame, comp: pd.DataFrame, out: Path,
         v.flags += _rules_beating(ok, agent, out, seed)
         for budget in RULE_BUDGETS:
             choices = [c for c in (_from_cells(comp, summary, agent, budget, out),
-                                   _from_fronts(fronts, agent, budget)) if c is not None]
+                                   _from_fronts(fronts, agent, budget, out)) if c is not None]
             v.best[budget] = max(choices, key=lambda c: (c.fidelity_weighted, -c.n_rules)) \
                 if choices else None
         verdicts.append(v)

@@ -11,7 +11,9 @@ the leaf count, and the rules always decide.
 Identical feature rows are fitted once with their count as ``sample_weight`` (an exact
 equivalent for CART), so millions of Q-table states cost what a few thousand rows cost.
 
-``viper=True``: VIPER's Q-DAgger (Bastani et al. 2018), see docs/rules.md.
+``viper=True``: VIPER's Q-DAgger (Bastani et al. 2018), see docs/rules.md. ``form="list"``: a
+decision list grown rule by rule from partial trees (``extractors.rulelist``), the plain tree
+one of its candidates.
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ import numpy as np
 from sklearn.tree import DecisionTreeClassifier
 
 from dzenv.batch import StateBatch
-from dzenv.plumbing.params import Int, OneOf, Real, declared
+from dzenv.plumbing.params import Int, IntList, OneOf, Real, declared
 from dzenv.vocabularies import DEFAULT_VOCABULARY, VOCABULARIES, Vocabulary, vocabulary
 from extractors.base import Experience, Extractor, importance
 from extractors.experience import rollout, training_seeds
+from extractors.rulelist import agreement, best_list
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 from extractors.validator import VALID, classify_pairs
 
@@ -33,6 +36,7 @@ VIPER_EVAL_OFFSET = 90_000  # and the layouts that pick the best iteration after
 _NO_SPLIT = 1.0             # a min_impurity_decrease above any Gini decrease: one leaf
 LABELS = ("greedy", "valid")
 WEIGHTINGS = ("count", "gap", "visits", "gap-visits")
+FORMS = ("tree", "list")
 
 
 def valid_actions(states: StateBatch, q: np.ndarray, env_config) -> np.ndarray:
@@ -135,7 +139,10 @@ class TreeExtractor(Extractor):
     ``viper_episodes`` (20 rollouts per iteration) and ``viper_eval_episodes`` (50 layouts, none
     of the rollouts', to pick the best iteration); ``vocabulary`` ("symbolic"; "perception",
     "concepts", "window" or "perception-plus", ``dzenv.vocabularies``): the features the rules
-    may read."""
+    may read; ``form`` ("tree": one rule per leaf; "list": a decision list grown from partial
+    trees of ``list_leaves`` leaves each, (4, 8, 16, 32, 64), the candidate lists and the plain
+    tree compared by their ``pick_weighting``-weighted agreement on the training states,
+    "gap-visits" by default; ``extractors.rulelist``)."""
 
     name = "tree"
     constraints = {
@@ -144,7 +151,8 @@ class TreeExtractor(Extractor):
         "ccp_alpha": Real(0.0), "min_weight_fraction_leaf": Real(0.0, 0.5),
         "random_state": Int(0, none_ok=True), "viper": OneOf(True, False),
         "viper_iterations": Int(1), "viper_episodes": Int(1), "viper_eval_episodes": Int(1),
-        "labels": OneOf(*LABELS), "vocabulary": OneOf(*VOCABULARIES)}
+        "labels": OneOf(*LABELS), "vocabulary": OneOf(*VOCABULARIES), "form": OneOf(*FORMS),
+        "list_leaves": IntList(2), "pick_weighting": OneOf(*WEIGHTINGS)}
     max_rules: int | None = None
     weighting: str = "count"
     labels: str = "greedy"
@@ -158,9 +166,17 @@ class TreeExtractor(Extractor):
     viper_episodes: int = 20
     viper_eval_episodes: int = 50
     vocabulary: str = DEFAULT_VOCABULARY
+    form: str = "tree"
+    list_leaves: tuple[int, ...] = (4, 8, 16, 32, 64)
+    pick_weighting: str = "gap-visits"
 
     def _validate(self) -> None:
         super()._validate()
+        if isinstance(self.list_leaves, list):
+            self.list_leaves = tuple(self.list_leaves)  # JSON gives lists
+        if self.form == "list" and self.viper:
+            raise ValueError("form='list' grows its own rules; VIPER's iterations fit trees "
+                             "(use form='tree' with viper=True)")
         room = VIPER_EVAL_OFFSET - VIPER_OFFSET
         if self.viper_iterations * self.viper_episodes > room:
             raise ValueError(f"viper_iterations * viper_episodes must be at most {room} (the "
@@ -204,10 +220,15 @@ class TreeExtractor(Extractor):
         else:
             tree = self._fit_tree(features, labels, weights)
         self.tree_ = tree
-        rules = self._rules(tree, features, labels)
         meta = {"extractor": self.name, "params": self.get_params(),
                 "n_leaves": int(tree.get_n_leaves()), "depth": int(tree.get_depth()),
                 "viper": history}
+        if self.form == "list":
+            out = self._fit_list(experience, features, labels, weights, tree, meta)
+            if out is not None:
+                self.rules_ = out
+                return self
+        rules = self._rules(tree, features, labels)
         # The largest leaf becomes the default rule: the other leaves are the body, and the
         # default, fitted on the states they leave (exactly that leaf's), takes its action.
         body = RuleSet(rules[1:], cfg.n_rows, cfg.n_cols, cfg.max_battery, meta=meta,
@@ -219,6 +240,39 @@ class TreeExtractor(Extractor):
         out.default.stats["leaf"] = rules[0].stats["leaf"]
         self.rules_ = out
         return self
+
+    def _fit_list(self, experience, features, labels, weights, tree, meta) -> RuleSet | None:
+        """The best decision list, or None where the plain tree agrees at least as well (by
+        ``pick_weighting``) and stays the rule set; ``meta["list"]`` says which and why."""
+        cfg = experience.env_config
+        pick = state_weights(experience, self.pick_weighting)
+        rows, u_labels, inv = self.vocab.unique_rows(features, labels)
+        w_fit, w_pick = np.bincount(inv, weights=weights), np.bincount(inv, weights=pick)
+        counts = np.bincount(inv).astype(np.float64)
+        x = self.vocab.one_hot(rows)
+        leaves = self.max_leaf_nodes if self.max_rules is None else self.max_rules
+        grown, candidates = best_list(x, u_labels, w_fit, w_pick, int(leaves or 32),
+                                      self.list_leaves, self.random_state)
+        tree_score = agreement(tree.predict(x), u_labels, w_pick)
+        meta["list"] = {"candidates": candidates, "tree_pick_agreement": tree_score,
+                        "chosen": "list" if grown.score > tree_score else "tree",
+                        "list_leaves": grown.leaves}
+        if grown.score <= tree_score:
+            return None
+        paths = {id(t): leaf_predicates(t, self.vocab) for t, _, _ in grown.steps}
+        rules = []
+        for i, (sub, leaf, action) in enumerate(grown.steps):
+            here = grown.rule_of == i
+            support = float(counts[here].sum())
+            rules.append(Rule(action=action, predicates=paths[id(sub)][leaf],
+                              support=int(support),
+                              confidence=float(counts[here & (u_labels == action)].sum())
+                              / support if support else 0.0, stats={"list_step": i}))
+        body = RuleSet(rules, cfg.n_rows, cfg.n_cols, cfg.max_battery, meta=meta,
+                       vocabulary=self.vocabulary, step_limit=cfg.step_limit)
+        out = fit_default(body, experience.states, features, labels, pick)
+        out.default.action = grown.default  # the list's own choice, whatever a float tie says
+        return out
 
     def _rules(self, tree, features, labels) -> list[Rule]:
         """One rule per leaf: support = training states reaching it, confidence = the share of

@@ -7,6 +7,7 @@ import pandas as pd
 
 from benchmarks import fronts
 from benchmarks.run import main as run_study
+from extractors.formats import read_rules_json
 
 
 def test_fronts_on_a_tiny_study(tmp_path, capsys):
@@ -17,11 +18,16 @@ def test_fronts_on_a_tiny_study(tmp_path, capsys):
             "tree", "rer", "--sizes", "2", "4", "--seeds", "0", "--quiet"]
     assert fronts.main(args) == 0
     out = study / "fronts"
-    rows = sorted((out / "rows").rglob("rules*.json"))
+    rows = sorted(p for p in (out / "rows").rglob("rules*.json")
+                  if not p.name.endswith(".ruleset.json"))
     assert len(rows) == 4
     for path in rows:
         row = json.loads(path.read_text())
         assert 1 <= row["n_rules"] <= row["max_rules"]
+        # Each row keeps the rule set it scored.
+        kept = read_rules_json(fronts.ruleset_path(out, "qtable", row["extractor"], 0,
+                                                   row["max_rules"]))
+        assert len(kept) == row["n_rules"]
         assert 0.0 <= row["fidelity_weighted"] <= 1.0 and 0.0 <= row["rules_rescue_rate"] <= 1.0
     summary = pd.read_csv(out / "fronts.csv")
     assert set(summary["max_rules"]) == {2, 4} and (summary["n_seeds"] == 1).all()

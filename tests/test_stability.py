@@ -64,3 +64,27 @@ def test_refitting_on_the_study_s_own_sample_gives_the_published_rules(tiny_stud
     monkeypatch.setattr(stability, "RESAMPLE_OFFSET", 0)
     res = measure(tiny_study, "qtable", "tree", seeds=[0], resample=True)
     assert res["resample"]["plain"] == 1.0 and res["resample"]["weighted"] == 1.0
+
+
+def test_a_front_s_rule_sets_in_place_of_the_cells(tiny_study, tmp_path, capsys):
+    """--fronts compares the rule sets a front kept; seed 0's set against its own agent on its
+    own held-out states is the front row's weighted fidelity."""
+    import json
+
+    from benchmarks import fronts
+
+    out = tmp_path / "fronts"
+    assert fronts.main(["--study", str(tiny_study), "--preset", "tiny", "--agents", "qtable",
+                        "--extractors", "tree", "--sizes", "3", "--seeds", "0", "1",
+                        "--quiet", "--out", str(out)]) == 0
+    res = measure(tiny_study, "qtable", "tree", fronts=out, max_rules=3)
+    assert res["rules"]["pairs"] == 1 and res["max_rules"] == 3
+    row = json.loads((out / "rows/qtable/tree/seed0/rules3.json").read_text())
+    assert res["rules_vs_own_agent"][0] == pytest.approx(row["fidelity_weighted"])
+    base = ["--study", str(tiny_study), "--agent", "qtable", "--extractor", "tree"]
+    assert main([*base, "--fronts", str(out), "--max-rules", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "no 5-rule set" in err and "sizes kept there: [3]" in err
+    assert len(err.strip().splitlines()) == 1
+    assert main([*base, "--fronts", str(out)]) == 2
+    assert "go together" in capsys.readouterr().err

@@ -45,3 +45,31 @@ def test_too_few_seeds_to_tell(tmp_path):
     summary = _summary(seeds=range(3))
     verdicts = {v.agent: v for v in study_verdict(summary, comparison(summary), tmp_path)}
     assert "too few seeds" in verdicts["good"].vs_baseline.text()
+
+
+def test_planned_features_from_the_readable_text_and_from_a_front_s_kept_rules(tiny_study,
+                                                                               tmp_path):
+    """Where a cell's rules.json is left local (RER's), its readable text names the planned
+    features its rules read; a front's best row names those of the rule set it kept."""
+    import shutil
+
+    from benchmarks.fronts import ruleset_path
+    from benchmarks.verdict import _from_fronts, planned_features
+
+    cell = tmp_path / "cell"
+    shutil.copytree(tiny_study / "cells/tiny/qtable/tree/seed0", cell)
+    planned = planned_features(cell / "rules.json")
+    assert planned and set(planned) <= {"survivor_path", "charger_path"}
+    (cell / "rules.json").unlink()
+    assert planned_features(cell / "rules.json") == planned
+    (cell / "rules_readable.txt").unlink()
+    assert planned_features(cell / "rules.json") == ()
+    # A front whose row kept its rule set, and one written before fronts kept them.
+    kept = ruleset_path(tmp_path / "fronts-a", "qtable", "tree", 0, 8)
+    kept.parent.mkdir(parents=True)
+    shutil.copy(tiny_study / "cells/tiny/qtable/tree/seed0/rules.json", kept)
+    row = {"agent": "qtable", "extractor": "tree", "max_rules": 8, "n_rules": 8.0,
+           "fidelity_weighted": 0.9, "valid_pct": 90.0, "rules_rescue_rate": 0.5}
+    for folder, want in (("fronts-a", planned), ("fronts-b", ())):
+        best = _from_fronts({folder: pd.DataFrame([row])}, "qtable", 16, tmp_path)
+        assert best.source == folder and best.planned == want

@@ -12,6 +12,10 @@ weighted by the first seed's agent's stake in each state (its gap weights, as
 ``fidelity_weighted``). Beside it, the same for the agents themselves where the study keeps
 them: rules can be no more stable than the agents they explain.
 
+``--fronts FOLDER --max-rules N`` compares the rule sets of a size-fidelity front (those
+``benchmarks.fronts`` keeps beside its rows) in place of the cells' own; the states and agents
+stay the study's.
+
 ``--resample`` fits the extractor again on a second experience sample of the first seed's
 agent (the study's experience settings, other training layouts) and reports its agreement with
 the published rule set on the same states.
@@ -78,8 +82,24 @@ def _cells(study: Path, agent: str, extractor: str, preset: str | None) -> tuple
     return preset, cells
 
 
+def _front_rules(fronts: Path, agent: str, extractor: str, max_rules: int,
+                 seeds: list[int]) -> dict[int, Path]:
+    from benchmarks.fronts import ruleset_path
+
+    found = {s: ruleset_path(fronts, agent, extractor, s, max_rules) for s in seeds}
+    missing = [s for s, p in found.items() if not p.is_file()]
+    if missing:
+        kept = sorted({int(p.name.split(".")[0][5:]) for p in
+                       (fronts / "rows" / agent / extractor).glob("seed*/rules*.ruleset.json")})
+        raise StabilityError(f"{fronts}: no {max_rules}-rule set of {agent} + {extractor} for "
+                             f"seed(s) {missing} (sizes kept there: {kept or 'none'}; rows "
+                             "written before fronts kept their rule sets have none)")
+    return found
+
+
 def measure(study: Path, agent_name: str, extractor: str, seeds: list[int] | None = None,
-            preset: str | None = None, resample: bool = False) -> dict:
+            preset: str | None = None, resample: bool = False, fronts: Path | None = None,
+            max_rules: int | None = None) -> dict:
     from agents import load_agent
     from benchmarks.play import PlayError, load_context
     from extractors.formats import read_rules_json
@@ -92,19 +112,27 @@ def measure(study: Path, agent_name: str, extractor: str, seeds: list[int] | Non
                              f"{sorted(cells)}")
     if len(seeds) < 2 and not resample:
         raise StabilityError("stability needs two seeds or more, or --resample")
+    if (fronts is None) != (max_rules is None):
+        raise StabilityError("--fronts and --max-rules go together")
+    if fronts is not None and resample:
+        raise StabilityError("--resample refits the cells' extractor settings; it does not "
+                             "go with --fronts")
+    paths = ({s: cells[s] / "rules.json" for s in seeds} if fronts is None
+             else _front_rules(fronts, agent_name, extractor, max_rules, seeds))
     ref = cells[seeds[0]]
     try:
         agent0, env_config, validator = load_context(ref, study)
     except PlayError as exc:
         raise StabilityError(str(exc)) from None
     states, _, weights = validator.heldout(agent0)
-    rules = {s: read_rules_json(cells[s] / "rules.json").predict(states) for s in seeds}
+    rules = {s: read_rules_json(paths[s]).predict(states) for s in seeds}
     agents = {}
     for s in seeds:
         folder = study / json.loads((cells[s] / "config.json").read_text())["agent_dir"]
         if (folder / "agent").is_dir():
             agents[s] = np.asarray(load_agent(folder / "agent").predict(states))
     out = {"study": str(study), "preset": preset, "agent": agent_name, "extractor": extractor,
+           "fronts": None if fronts is None else str(fronts), "max_rules": max_rules,
            "seeds": seeds, "states": len(states), "rules": pairwise(rules, weights),
            "agents": pairwise(agents, weights) if len(agents) == len(seeds) else None,
            "rules_vs_own_agent": {s: agreement(rules[s], agents[s], weights)
@@ -130,10 +158,12 @@ def _resample(cell: Path, agent, env_config, states, weights, published) -> dict
 
 
 def markdown(res: dict) -> str:
+    source = ("" if res.get("fronts") is None else
+              f" The rule sets: the {res['max_rules']}-rule sets of {res['fronts']}.")
     lines = [f"# Stability: {res['agent']} + {res['extractor']} ({res['study']}, preset "
              f"{res['preset']})", "",
              f"{res['states']:,} held-out states of seed {res['seeds'][0]}; seeds "
-             f"{', '.join(map(str, res['seeds']))}.", "",
+             f"{', '.join(map(str, res['seeds']))}.{source}", "",
              "| what | pairs | agreement (mean, min to max) | gap-weighted (mean, min to max) |",
              "|---|---|---|---|"]
     for key, label in (("rules", "rule sets of different seeds"),
@@ -196,12 +226,17 @@ def main(argv=None) -> int:
     parser.add_argument("--preset", default=None, help="the preset, where the study has several")
     parser.add_argument("--resample", action="store_true",
                         help="also refit on a second experience sample of the first seed")
+    parser.add_argument("--fronts", type=Path, default=None,
+                        help="compare a front's rule sets (a benchmarks.fronts --out folder) "
+                             "in place of the cells' own; needs --max-rules")
+    parser.add_argument("--max-rules", type=int, default=None,
+                        help="which of the front's sizes (its max_rules), e.g. 64")
     parser.add_argument("--out", type=Path, default=None, help="also write the Markdown here")
     parser.add_argument("--plot", type=Path, default=None, help="write the agreement heatmaps")
     args = parser.parse_args(argv)
     try:
         res = measure(args.study, args.agent, args.extractor, args.seeds, args.preset,
-                      args.resample)
+                      args.resample, args.fronts, args.max_rules)
     except StabilityError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
