@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
+import dzenv
 from agents import qtable_fast as fast
 from agents.base import CURVE_COLUMNS, Agent, AgentFileError
 from agents.tabular import rate_constraints
@@ -38,13 +39,18 @@ from dzenv.features import (
 )
 from dzenv.keys import key_space_size, pack_key, pack_keys
 from dzenv.plumbing.files import atomic_path
-from dzenv.plumbing.params import AutoOr, Names, OneOf, Real, check_int, declared
+from dzenv.plumbing.params import AutoOr, Int, Names, OneOf, Real, check_int, declared
+from dzenv.rollout import episode_cap, rollout
 from dzenv.vocabularies import vocabulary
 
 FAITHFUL_MODES = ("auto", True, False)
 VIEWS = ("auto", "state", "features")
 TABLE_FILE = "q_table.npz"
 _CHUNK = 20_000  # episodes per compiled call when a progress bar is shown
+# The layouts that pick the kept table (``select_every``): run ``seed``'s training-side seeds
+# ``seed * 100_000 + 95_000 + i``, which no held-out layout, experience sample or VIPER rollout
+# uses (extractors.experience.training_seeds: 0, 10_000 and 90_000 onwards).
+SELECT_OFFSET, SELECT_MAX = 95_000, 5_000
 _VIEW_CODES = {"state": fast.VIEW_STATE, "features": fast.VIEW_FEATURES}
 # A feature table holds thousands of rows: reserve little and let it double when it must.
 _FEATURE_RESERVE = 1 << 16
@@ -84,6 +90,11 @@ class QTableAgent(Agent):
     view; ``zero_rows=False`` (faithful only: store the all-zero row of a state acted on
     greedily before it was in the table, as the listing's ``_get_q`` did). Sun's two-level
     agent on this table is its own agent, ``two-level`` (``agents.two_level``).
+    ``select_every=0`` (episodes; 0 = off): every that many training episodes the greedy table
+    plays ``select_episodes`` (300) selection layouts of its own (never held out), and ``learn``
+    ends with the table that earned the most mean return there, as SB3's ``EvalCallback``
+    keeps its best model: an aliased feature key keeps the greedy policy flipping late in
+    training. ``selection_`` records every check.
 
     Q-table access from Python (what the two-level learner and extractors use):
 
@@ -104,6 +115,7 @@ class QTableAgent(Agent):
                                                                   ("auto",) + KEY_VOCABULARIES),
                    "faithful": OneOf(*FAITHFUL_MODES),
                    "zero_rows": OneOf(True, False), "lam": Real(0.0, 1.0),
+                   "select_every": Int(0), "select_episodes": Int(1, SELECT_MAX),
                    **rate_constraints(none_ok=True)}
     view: str = "auto"
     # The feature view's key: these features only ("auto": KEY_FEATURES; None: all ten).
@@ -123,6 +135,8 @@ class QTableAgent(Agent):
     # row's value, on the feature view an average over the states a code merges
     # (agents.qtable_fast._lambda_updates).
     lam: float = 0.0
+    select_every: int = 0
+    select_episodes: int = 300
 
     def _validate(self) -> None:
         super()._validate()
@@ -181,6 +195,7 @@ class QTableAgent(Agent):
         self._alpha = self.rates["alpha"]
         self._rng: np.random.Generator | None = None
         self.episodes_trained_ = 0
+        self.selection_: list[dict] = []
         self._set_arrays(np.empty(16, np.int64), np.empty((16, 4)), 0)
 
     # --- the table ------------------------------------------------------------------------
@@ -275,8 +290,36 @@ class QTableAgent(Agent):
     # --- learning -------------------------------------------------------------------------
     def learn(self, budget: int, progress: bool = False, *, trace=None) -> pd.DataFrame:
         """Train for ``budget`` episodes; ``trace`` (``dzenv.episode.Trace``) records the
-        first steps played, for tests that replay them through another player."""
+        first steps played, for tests that replay them through another player. With
+        ``select_every``, the table kept is the best of the checks (see the class)."""
         self._check_budget(budget)
+        if not self.select_every or not budget:
+            return self._learn(budget, progress, trace)
+        curves, best = [], None
+        for lo in range(0, int(budget), int(self.select_every)):
+            curves.append(self._learn(min(int(self.select_every), int(budget) - lo), progress,
+                                      trace if lo == 0 else None))
+            check = {"episodes": self.episodes_trained_, **self._selection_play()}
+            self.selection_.append(check)
+            # Ties go to the later table: it has learnt more.
+            if best is None or check["mean_return"] >= best[0]["mean_return"]:
+                best = (check, self.table_keys(), self.table_q_values())
+        for check in self.selection_:
+            check["kept"] = check is best[0]
+        self._set_arrays(best[1], best[2], len(best[1]))
+        return pd.concat(curves, ignore_index=True)
+
+    def _selection_play(self) -> dict:
+        from extractors.experience import training_seeds
+
+        cfg = self.env_config
+        seeds = training_seeds(self.seed, int(self.select_episodes), SELECT_OFFSET)
+        ro = rollout(lambda: dzenv.make(cfg), seeds, self.predict,
+                     max_episode_steps=episode_cap(cfg))
+        return {"mean_return": float(ro.returns.mean()),
+                "rescue_rate": float((ro.rescued / ro.survivors).mean())}
+
+    def _learn(self, budget: int, progress: bool, trace) -> pd.DataFrame:
         cfg, rates = self.env_config, self.rates
         budget = int(budget)
         want = self._count + budget * min(cfg.max_steps or 10_000, 10_000)

@@ -152,6 +152,8 @@ def _train_or_load(unit: WorkUnit, env_config, folder: Path, root: Path):
                 "budget": unit.budget, "resumed_from": int(getattr(agent, "resumed_from_", 0)),
                 "budget_unit": agent.budget_unit, "n_episodes": int(len(curve)),
                 "meta": unit.meta}
+    if getattr(agent, "selection_", None):  # the checks that picked the kept table (qtable)
+        training["selection"] = agent.selection_
     write_json(tmp / "training.json", training)
     commit(tmp, folder)
     shutil.rmtree(checkpoint, ignore_errors=True)

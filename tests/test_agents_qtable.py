@@ -154,6 +154,27 @@ def test_learning_in_parts_continues_the_same_run():
     np.testing.assert_array_equal(whole.table_q_values(), parts.table_q_values())
 
 
+def test_selection_keeps_the_best_checked_table_and_trains_the_same_run():
+    """``select_every``: the checks play the table without touching the training's generator
+    (the run is the unselected one), and the table kept earns the best check's return on the
+    selection layouts (ties to the later), which no held-out layout is."""
+    cfg = EnvConfig(max_steps=60)
+    plain = QTableAgent(cfg, seed=1, view="features", epsilon_decay=0.99)
+    picky = QTableAgent(cfg, seed=1, view="features", epsilon_decay=0.99, select_every=40,
+                        select_episodes=20)
+    pd.testing.assert_frame_equal(plain.learn(200), picky.learn(200))
+    checks = picky.selection_
+    assert [c["episodes"] for c in checks] == [40, 80, 120, 160, 200]
+    kept = [c for c in checks if c["kept"]]
+    assert len(kept) == 1
+    best = max(c["mean_return"] for c in checks)
+    assert kept[0]["mean_return"] == best
+    assert all(c["mean_return"] < best for c in checks if c["episodes"] > kept[0]["episodes"])
+    assert picky._selection_play()["mean_return"] == pytest.approx(best)
+    if kept[0]["episodes"] < 200:  # an earlier table was kept: not the last one
+        assert not np.array_equal(plain.table_q_values(), picky.table_q_values())
+
+
 def test_progress_bar_chunks_give_the_same_run(monkeypatch):
     import agents.qtable as qt
 
@@ -206,6 +227,8 @@ def test_set_q_table_and_lookups():
     ({"zero_rows": True}, "zero_rows applies"), ({"zero_rows": 1}, "zero_rows must be"),
     ({"alpha_decay": 2.0}, "alpha_decay"),
     ({"lam": 1.5}, "lam"), ({"lam": 0.5, "faithful": True}, "lam 0.5 needs the unfaithful"),
+    ({"select_every": -1}, "select_every"), ({"select_episodes": 0}, "select_episodes"),
+    ({"select_episodes": 5001}, "select_episodes"),
 ])
 def test_bad_parameters_name_the_value(params, match):
     with pytest.raises(ValueError, match=match):
