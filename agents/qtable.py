@@ -295,17 +295,17 @@ class QTableAgent(Agent):
         self._check_budget(budget)
         if not self.select_every or not budget:
             return self._learn(budget, progress, trace)
-        curves, best = [], None
+        curves, checks, best = [], [], None
         for lo in range(0, int(budget), int(self.select_every)):
             curves.append(self._learn(min(int(self.select_every), int(budget) - lo), progress,
                                       trace if lo == 0 else None))
-            check = {"episodes": self.episodes_trained_, **self._selection_play()}
-            self.selection_.append(check)
+            checks.append({"episodes": self.episodes_trained_, **self._selection_play()})
             # Ties go to the later table: it has learnt more.
-            if best is None or check["mean_return"] >= best[0]["mean_return"]:
-                best = (check, self.table_keys(), self.table_q_values())
-        for check in self.selection_:
+            if best is None or checks[-1]["mean_return"] >= best[0]["mean_return"]:
+                best = (checks[-1], self.table_keys(), self.table_q_values())
+        for check in checks:  # this call's checks; an earlier call's keep their marks
             check["kept"] = check is best[0]
+        self.selection_ += checks
         self._set_arrays(best[1], best[2], len(best[1]))
         return pd.concat(curves, ignore_index=True)
 

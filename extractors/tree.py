@@ -244,14 +244,18 @@ class TreeExtractor(Extractor):
     def _fit_list(self, experience, features, labels, weights, tree, meta) -> RuleSet | None:
         """The best decision list, or None where the plain tree agrees at least as well (by
         ``pick_weighting``) and stays the rule set; ``meta["list"]`` says which and why."""
+        leaves = self.max_leaf_nodes if self.max_rules is None else self.max_rules
+        if leaves is None:  # no rule budget: a list has no size to match the tree at
+            meta["list"] = {"chosen": "tree", "why": "no rule budget (max_rules and "
+                                                     "max_leaf_nodes None)"}
+            return None
         cfg = experience.env_config
         pick = state_weights(experience, self.pick_weighting)
         rows, u_labels, inv = self.vocab.unique_rows(features, labels)
         w_fit, w_pick = np.bincount(inv, weights=weights), np.bincount(inv, weights=pick)
         counts = np.bincount(inv).astype(np.float64)
         x = self.vocab.one_hot(rows)
-        leaves = self.max_leaf_nodes if self.max_rules is None else self.max_rules
-        grown, candidates = best_list(x, u_labels, w_fit, w_pick, int(leaves or 32),
+        grown, candidates = best_list(x, u_labels, w_fit, w_pick, int(leaves),
                                       self.list_leaves, self.random_state)
         tree_score = agreement(tree.predict(x), u_labels, w_pick)
         meta["list"] = {"candidates": candidates, "tree_pick_agreement": tree_score,

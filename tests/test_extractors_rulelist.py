@@ -85,6 +85,15 @@ def test_a_list_beats_the_tree_on_a_noisy_agent(noisy_exp):
     assert (a.predict(held) == b.predict(held)).all() and to_json(a) == to_json(b)
 
 
+def test_without_a_rule_budget_the_tree_stays(noisy_exp):
+    ex = TreeExtractor(form="list", max_leaf_nodes=None).fit(noisy_exp)
+    plain = TreeExtractor(max_leaf_nodes=None).fit(noisy_exp)
+    assert ex.rules_.meta["list"]["chosen"] == "tree"
+    held = _fresh_states()
+    assert len(ex.rules_) == len(plain.rules_)
+    assert (ex.rules_.predict(held) == plain.rules_.predict(held)).all()
+
+
 def test_bad_list_settings_are_refused():
     with pytest.raises(ValueError, match="form must be one of tree, list"):
         TreeExtractor(form="lists")

@@ -5,7 +5,9 @@
 Per world (``dzenv.worlds``), on one core, in CPU seconds of this process: environment steps
 per second through the Gymnasium API (``DisasterZoneEnv``, random actions) and through the
 vector env (64 worlds, next-step autoreset, the egocentric window that sees the whole grid);
-``qtable``'s training seconds per 10,000 episodes on its preset's key; the exact oracle's and
+``qtable``'s training seconds per 10,000 episodes on its preset's key (learning alone: the
+city preset's table checks, ``select_every``, are in the study's training seconds, not here);
+the exact oracle's and
 the planner's seconds per held-out layout and the oracle's plan size (the city's oracle is
 refused: its plan would not fit); and, from a published study folder of the world where there
 is one, the median training, experience, extraction and validation seconds per cell, their
@@ -77,7 +79,8 @@ def qtable_seconds(name: str, episodes: int) -> float:
     from agents import make_agent
 
     settings = resolve(PRESETS[name], [], ["qtable"], [])
-    agent = make_agent("qtable", world(name), seed=0, **settings.agents["qtable"]["params"])
+    params = {**settings.agents["qtable"]["params"], "select_every": 0}
+    agent = make_agent("qtable", world(name), seed=0, **params)
     agent.learn(10)  # compile outside the clock
     return _cpu(lambda: agent.learn(episodes)) * 10_000 / episodes
 
