@@ -54,6 +54,8 @@ def grow(x: np.ndarray, y: np.ndarray, w_fit: np.ndarray, w_pick: np.ndarray, ma
         rows = np.flatnonzero(left)
         if len(rows) == 0 or len(np.unique(y[rows])) == 1:
             break  # the default takes what is left, and rightly
+        if not w_fit[rows].sum() > 0:
+            break  # what is left weighs nothing to fit on: the default takes it
         tree = DecisionTreeClassifier(max_leaf_nodes=max(2, int(leaves)),
                                       random_state=random_state)
         tree.fit(x[rows], y[rows], sample_weight=w_fit[rows])

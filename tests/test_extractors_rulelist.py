@@ -37,6 +37,15 @@ def test_three_rules_say_what_three_leaves_cannot():
     assert (g.assigned == y).all() and set(g.rule_of) == {-1, 0, 1}
 
 
+def test_states_that_weigh_nothing_are_left_to_the_default():
+    """Where what is left weighs nothing (an agent indifferent there), growing stops instead of
+    fitting a tree on zero weight, which scikit-learn refuses."""
+    x, y, _ = _two_conjunctions()
+    zero = np.zeros(len(y))
+    g = grow(x, y, zero, zero, max_rules=8, leaves=4)
+    assert g.steps == [] and (g.assigned == g.default).all()
+
+
 def test_the_best_candidate_wins_and_every_one_is_reported():
     x, y, w = _two_conjunctions()
     best, candidates = best_list(x, y, w, w, max_rules=3, leaf_sizes=(2, 4))
