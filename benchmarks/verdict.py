@@ -196,7 +196,7 @@ def _front_planned(out: Path, front: str, agent: str, extractor: str, size: int
 
 
 def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int,
-                 out: Path | None = None) -> RuleChoice | None:
+                 out: Path) -> RuleChoice | None:
     found = []
     for name, frame in fronts.items():
         rows = frame[(frame.agent == agent) & (frame.max_rules <= budget)]
@@ -212,10 +212,7 @@ def _from_fronts(fronts: dict[str, pd.DataFrame], agent: str, budget: int,
     if not found:
         return None
     best, size = max(found, key=lambda f: (f[0].fidelity_weighted, -f[0].n_rules))
-    if out is not None:
-        best = replace(best, planned=_front_planned(out, best.source, agent,
-                                                                best.extractor, size))
-    return best
+    return replace(best, planned=_front_planned(out, best.source, agent, best.extractor, size))
 
 
 def read_fronts(out: Path) -> dict[str, pd.DataFrame]:

@@ -105,6 +105,16 @@ def importance(action_values: np.ndarray) -> np.ndarray:
     return q.max(axis=1) - q.min(axis=1) if len(q) else np.empty(0)
 
 
+def agreement(a: np.ndarray, b: np.ndarray, weights: np.ndarray | None = None) -> float:
+    """Share of states (weighted by ``weights``) where the two action arrays agree; NaN where
+    there is nothing to weigh."""
+    same = (np.asarray(a) == np.asarray(b)).astype(np.float64)
+    if weights is None:
+        return float(same.mean()) if len(same) else float("nan")
+    w = np.asarray(weights, dtype=np.float64)
+    return float((same * w).sum() / w.sum()) if w.sum() > 0 else float("nan")
+
+
 def available_extractors() -> list[str]:
     return plugin_names(ENTRY_POINT_GROUP)
 

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.tree import DecisionTreeClassifier
 
+from extractors.base import agreement
+
 
 @dataclass
 class Grown:
@@ -80,11 +82,6 @@ def grow(x: np.ndarray, y: np.ndarray, w_fit: np.ndarray, w_pick: np.ndarray, ma
     default = int(np.argmax(counts)) if counts is not None and counts.sum() > 0 else 0
     assigned[rest] = default
     return Grown(steps, default, rule_of, assigned, agreement(assigned, y, w_pick), int(leaves))
-
-
-def agreement(pred: np.ndarray, y: np.ndarray, w: np.ndarray) -> float:
-    total = float(w.sum())
-    return float(((pred == y) * w).sum() / total) if total > 0 else float("nan")
 
 
 def best_list(x, y, w_fit, w_pick, max_rules: int, leaf_sizes, random_state=0

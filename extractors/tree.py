@@ -24,9 +24,9 @@ from sklearn.tree import DecisionTreeClassifier
 from dzenv.batch import StateBatch
 from dzenv.plumbing.params import Int, IntList, OneOf, Real, declared
 from dzenv.vocabularies import DEFAULT_VOCABULARY, VOCABULARIES, Vocabulary, vocabulary
-from extractors.base import Experience, Extractor, importance
+from extractors.base import Experience, Extractor, agreement, importance
 from extractors.experience import rollout, training_seeds
-from extractors.rulelist import agreement, best_list
+from extractors.rulelist import best_list
 from extractors.ruleset import Predicate, Rule, RuleSet, with_default
 from extractors.validator import VALID, classify_pairs
 
@@ -74,11 +74,12 @@ def one_hot(features: np.ndarray, vocab: Vocabulary = SYMBOLIC) -> np.ndarray:
 
 
 def _aggregate(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
-               vocab: Vocabulary = SYMBOLIC):
-    """Unique (feature row, label) pairs with summed weights and counts."""
+               vocab: Vocabulary = SYMBOLIC, *more: np.ndarray):
+    """Unique (feature row, label) pairs with summed weights and counts; each array of
+    ``more`` weights summed the same way follows the counts."""
     rows, row_labels, inv = vocab.unique_rows(features, np.asarray(labels, dtype=np.int64))
     return (rows, row_labels, np.bincount(inv, weights=weights),
-            np.bincount(inv).astype(np.float64))
+            np.bincount(inv).astype(np.float64), *(np.bincount(inv, weights=m) for m in more))
 
 
 def fit_default(body: RuleSet, states: StateBatch, features: np.ndarray, labels: np.ndarray,
@@ -251,9 +252,8 @@ class TreeExtractor(Extractor):
             return None
         cfg = experience.env_config
         pick = state_weights(experience, self.pick_weighting)
-        rows, u_labels, inv = self.vocab.unique_rows(features, labels)
-        w_fit, w_pick = np.bincount(inv, weights=weights), np.bincount(inv, weights=pick)
-        counts = np.bincount(inv).astype(np.float64)
+        rows, u_labels, w_fit, counts, w_pick = _aggregate(features, labels, weights,
+                                                           self.vocab, pick)
         x = self.vocab.one_hot(rows)
         grown, candidates = best_list(x, u_labels, w_fit, w_pick, int(leaves),
                                       self.list_leaves, self.random_state)

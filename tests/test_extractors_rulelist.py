@@ -8,9 +8,10 @@ from sklearn.tree import DecisionTreeClassifier
 from test_extractors_tree import NoisyAgent, _fresh_states
 
 from dzenv.config import EnvConfig
+from extractors.base import agreement
 from extractors.experience import collect_experience
 from extractors.formats import from_json, to_json, to_readable
-from extractors.rulelist import agreement, best_list, grow
+from extractors.rulelist import best_list, grow
 from extractors.tree import TreeExtractor, state_weights
 
 CFG = EnvConfig()

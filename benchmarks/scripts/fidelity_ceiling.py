@@ -47,7 +47,7 @@ BOOSTING_ROUNDS = 100
 def _share(predicted: np.ndarray, actions: np.ndarray, w: np.ndarray,
            mask: np.ndarray | None = None) -> float:
     """Weighted agreement with the agent, on the states of ``mask`` (all by default)."""
-    from benchmarks.scripts.stability import agreement
+    from extractors.base import agreement
 
     mask = np.ones(len(actions), dtype=bool) if mask is None else mask
     return agreement(predicted[mask], actions[mask], w[mask])

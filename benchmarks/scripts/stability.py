@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from extractors.base import agreement
+
 # The second experience sample: the layouts and exploration of seed (cell seed + this), a
 # seed no study here uses, below the held-out layouts (extractors.experience.training_seeds).
 RESAMPLE_OFFSET = 5_000
@@ -38,15 +40,6 @@ RESAMPLE_OFFSET = 5_000
 
 class StabilityError(Exception):
     """Bad input: one line for the user."""
-
-
-def agreement(a: np.ndarray, b: np.ndarray, weights: np.ndarray | None = None) -> float:
-    """Share of states (weighted by ``weights``) where the two action arrays agree."""
-    same = (np.asarray(a) == np.asarray(b)).astype(np.float64)
-    if weights is None:
-        return float(same.mean()) if len(same) else float("nan")
-    w = np.asarray(weights, dtype=np.float64)
-    return float((same * w).sum() / w.sum()) if w.sum() > 0 else float("nan")
 
 
 def pairwise(actions: dict[int, np.ndarray], weights: np.ndarray) -> dict:
